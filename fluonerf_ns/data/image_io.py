@@ -1,0 +1,95 @@
+"""Image reading for linear data: 16-bit PNG/TIFF, EXR, and 8-bit sRGB decoded to linear.
+
+nerfstudio reads images through Pillow, which cannot hold 16-bit RGB; we read through OpenCV.
+Superposition only holds in linear camera values, so sRGB inputs are decoded here, before any
+loss, and clipped pixels are reported so that they can be masked out.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+from pathlib import Path
+from typing import Literal, Tuple, Union
+
+os.environ.setdefault("OPENCV_IO_ENABLE_OPENEXR", "1")
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+ImageEncoding = Literal["linear", "srgb"]
+ArrayLike = Union[np.ndarray, torch.Tensor]
+
+
+def srgb_to_linear(encoded: ArrayLike) -> ArrayLike:
+    """IEC 61966-2-1 sRGB decoding (numpy or torch)."""
+    lib = torch if isinstance(encoded, torch.Tensor) else np
+    return lib.where(encoded <= 0.04045, encoded / 12.92, ((lib.clip(encoded, 0.04045, None) + 0.055) / 1.055) ** 2.4)
+
+
+def linear_to_srgb(linear: ArrayLike) -> ArrayLike:
+    """IEC 61966-2-1 sRGB encoding of values clipped to [0, 1] (numpy or torch)."""
+    lib = torch if isinstance(linear, torch.Tensor) else np
+    linear = lib.clip(linear, 0.0, 1.0)
+    return lib.where(linear <= 0.0031308, 12.92 * linear, 1.055 * lib.clip(linear, 0.0031308, None) ** (1 / 2.4) - 0.055)
+
+
+def image_bit_depth(path: Path) -> int:
+    """Bits per channel of an image file (reads only the PNG header when it can); 32 for float."""
+    path = Path(path)
+    with open(path, "rb") as handle:
+        head = handle.read(26)
+    if head[:8] == b"\x89PNG\r\n\x1a\n":
+        return int(struct.unpack(">B", head[24:25])[0])
+    if head[:2] == b"\xff\xd8":
+        return 8
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise ValueError(f"{path}: not a readable image")
+    return {np.dtype(np.uint8): 8, np.dtype(np.uint16): 16}.get(image.dtype, 32)
+
+
+def default_encoding(bit_depth: int) -> ImageEncoding:
+    """8-bit files are sRGB-encoded; 16-bit and float files are linear."""
+    return "srgb" if bit_depth <= 8 else "linear"
+
+
+def read_raw_image(path: Path) -> Tuple[np.ndarray, float]:
+    """An image as float32 [H, W, 3] RGB in units of full scale, and that full scale's value (1 for float)."""
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED | cv2.IMREAD_ANYDEPTH | cv2.IMREAD_ANYCOLOR)
+    if image is None:
+        raise ValueError(f"{path}: not a readable image")
+    if image.ndim == 2:
+        image = image[:, :, None].repeat(3, axis=2)
+    if image.shape[2] == 4:
+        image = image[:, :, :3]  # alpha is not light: ignore it
+    image = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+    if image.dtype == np.uint8:
+        full_scale = 255.0
+    elif image.dtype == np.uint16:
+        full_scale = 65535.0
+    else:
+        full_scale = 1.0
+    return image.astype(np.float32) / np.float32(full_scale), full_scale
+
+
+def read_linear_image(
+    path: Path, encoding: ImageEncoding, saturation_level: float = 0.999, scale_factor: float = 1.0
+) -> Tuple[np.ndarray, np.ndarray]:
+    """Linear float32 [H, W, 3] image and a boolean [H, W] mask of pixels that are not clipped."""
+    raw, full_scale = read_raw_image(path)
+    if scale_factor != 1.0:
+        height, width = raw.shape[:2]
+        size = (int(width * scale_factor), int(height * scale_factor))
+        raw = cv2.resize(raw, size, interpolation=cv2.INTER_AREA)
+    valid = np.all(raw < saturation_level, axis=-1) if full_scale != 1.0 else np.all(np.isfinite(raw), axis=-1)
+    linear = srgb_to_linear(raw) if encoding == "srgb" else raw
+    return np.ascontiguousarray(linear, dtype=np.float32), valid
+
+
+def write_linear_png16(path: Path, linear: np.ndarray) -> None:
+    """Write a linear [H, W, 3] image in [0, 1] as a 16-bit PNG (OpenCV; values above 1 clip)."""
+    quantised = np.round(np.clip(linear, 0.0, 1.0) * 65535.0).astype(np.uint16)
+    if not cv2.imwrite(str(path), cv2.cvtColor(quantised, cv2.COLOR_RGB2BGR)):
+        raise OSError(f"{path}: could not write image")

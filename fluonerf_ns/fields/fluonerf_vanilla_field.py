@@ -1,0 +1,79 @@
+"""The paper's network: an 8×256 ReLU MLP on positional encodings, one density, C RGB output layers."""
+
+from __future__ import annotations
+
+from typing import Dict, Optional, Tuple
+
+import torch
+from torch import Tensor, nn
+
+from nerfstudio.cameras.rays import RaySamples
+from nerfstudio.field_components.encodings import NeRFEncoding
+from nerfstudio.field_components.mlp import MLP
+from nerfstudio.fields.base_field import Field
+
+from fluonerf_ns.fields.fluonerf_field import DENSITY, PRIMARY_RGB
+from fluonerf_ns.fields.primary_heads import PrimaryHeads
+
+
+class FluoNeRFVanillaField(Field):
+    """NeRF (Mildenhall et al.) with its single radiance output replaced by C heads.
+
+    Args:
+        num_primaries: C.
+        base_mlp_num_layers / base_mlp_layer_width / skip_connections: the trunk (8 × 256, skip at 4).
+        head_mlp_layer_width: width of each primary's view-dependent output branch.
+        position_frequencies / direction_frequencies: positional encoding octaves (10 and 4 in NeRF).
+    """
+
+    def __init__(
+        self,
+        num_primaries: int,
+        base_mlp_num_layers: int = 8,
+        base_mlp_layer_width: int = 256,
+        skip_connections: Tuple[int, ...] = (4,),
+        head_mlp_layer_width: int = 128,
+        position_frequencies: int = 10,
+        direction_frequencies: int = 4,
+    ) -> None:
+        super().__init__()
+        self.position_encoding = NeRFEncoding(
+            in_dim=3, num_frequencies=position_frequencies, min_freq_exp=0.0,
+            max_freq_exp=float(position_frequencies - 1), include_input=True,
+        )
+        self.direction_encoding = NeRFEncoding(
+            in_dim=3, num_frequencies=direction_frequencies, min_freq_exp=0.0,
+            max_freq_exp=float(direction_frequencies - 1), include_input=True,
+        )
+        self.mlp_base = MLP(
+            in_dim=self.position_encoding.get_out_dim(),
+            num_layers=base_mlp_num_layers,
+            layer_width=base_mlp_layer_width,
+            skip_connections=skip_connections,
+            out_activation=nn.ReLU(),
+        )
+        self.density_layer = nn.Linear(base_mlp_layer_width, 1)
+        self.feature_layer = nn.Linear(base_mlp_layer_width, base_mlp_layer_width)
+        self.primary_heads = PrimaryHeads(
+            num_primaries,
+            in_dim=base_mlp_layer_width + self.direction_encoding.get_out_dim(),
+            num_layers=2,
+            layer_width=head_mlp_layer_width,
+        )
+
+    def get_density(self, ray_samples: RaySamples) -> Tuple[Tensor, Tensor]:
+        encoded = self.position_encoding(ray_samples.frustums.get_positions())
+        trunk = self.mlp_base(encoded)
+        density = nn.functional.relu(self.density_layer(trunk))
+        return density, self.feature_layer(trunk)
+
+    def get_outputs(self, ray_samples: RaySamples, density_embedding: Optional[Tensor] = None):  # pragma: no cover
+        raise NotImplementedError("use forward(), which returns the per-primary radiance")
+
+    def forward(  # type: ignore[override]
+        self, ray_samples: RaySamples, active_rays: Optional[Tensor] = None
+    ) -> Dict[str, Tensor]:
+        density, features = self.get_density(ray_samples)
+        directions = self.direction_encoding(ray_samples.frustums.directions)
+        head_input = torch.cat([features, directions], dim=-1)
+        return {DENSITY: density, PRIMARY_RGB: self.primary_heads(head_input, active_rays)}

@@ -1,0 +1,124 @@
+"""Method registrations: ``fluonerf`` (fast, nerfacto backbone), ``fluonerf-cpu`` (sized for 2 CPU
+cores) and ``fluonerf-vanilla`` (the paper's network)."""
+
+from __future__ import annotations
+
+from nerfstudio.cameras.camera_optimizers import CameraOptimizerConfig
+from nerfstudio.configs.base_config import ViewerConfig
+from nerfstudio.data.datamanagers.base_datamanager import VanillaDataManager, VanillaDataManagerConfig
+from nerfstudio.engine.optimizers import AdamOptimizerConfig
+from nerfstudio.engine.schedulers import ExponentialDecaySchedulerConfig
+from nerfstudio.engine.trainer import TrainerConfig
+from nerfstudio.pipelines.base_pipeline import VanillaPipelineConfig
+from nerfstudio.plugins.types import MethodSpecification
+
+from fluonerf_ns.data.fluonerf_dataset import FluoNeRFDataset
+from fluonerf_ns.dataparsers.fluonerf_dataparser import FluoNeRFDataParserConfig
+from fluonerf_ns.models.fluonerf import FluoNeRFModelConfig
+from fluonerf_ns.models.fluonerf_vanilla import FluoNeRFVanillaModelConfig
+
+
+def _datamanager(rays_per_batch: int) -> VanillaDataManagerConfig:
+    return VanillaDataManagerConfig(
+        _target=VanillaDataManager[FluoNeRFDataset],
+        dataparser=FluoNeRFDataParserConfig(),
+        train_num_rays_per_batch=rays_per_batch,
+        eval_num_rays_per_batch=rays_per_batch,
+    )
+
+
+def _adam(lr: float, lr_final: float, max_steps: int) -> dict:
+    return {
+        "optimizer": AdamOptimizerConfig(lr=lr, eps=1e-15),
+        "scheduler": ExponentialDecaySchedulerConfig(lr_final=lr_final, max_steps=max_steps),
+    }
+
+
+fluonerf_config = TrainerConfig(
+    method_name="fluonerf",
+    steps_per_eval_batch=500,
+    steps_per_save=2000,
+    max_num_iterations=30000,
+    mixed_precision=True,
+    pipeline=VanillaPipelineConfig(
+        datamanager=_datamanager(4096),
+        model=FluoNeRFModelConfig(
+            eval_num_rays_per_chunk=1 << 15,
+            average_init_density=0.01,
+            camera_optimizer=CameraOptimizerConfig(mode="SO3xR3"),
+        ),
+    ),
+    optimizers={
+        "proposal_networks": _adam(1e-2, 1e-4, 200000),
+        "fields": _adam(1e-2, 1e-4, 200000),
+        "camera_opt": _adam(1e-3, 1e-4, 5000),
+    },
+    viewer=ViewerConfig(num_rays_per_chunk=1 << 15),
+    vis="viewer",
+)
+
+# Sized for 2 CPU cores and small (64-256 px) scenes: 8 hash levels, a 2^15 table, 32-wide MLPs,
+# fewer samples. Exact synthetic poses need no camera optimisation.
+fluonerf_cpu_config = TrainerConfig(
+    method_name="fluonerf-cpu",
+    steps_per_eval_batch=250,
+    steps_per_eval_image=1000,
+    steps_per_eval_all_images=1000000,
+    steps_per_save=1000,
+    max_num_iterations=2000,
+    mixed_precision=False,
+    pipeline=VanillaPipelineConfig(
+        datamanager=_datamanager(1024),
+        model=FluoNeRFModelConfig(
+            eval_num_rays_per_chunk=1 << 13,
+            average_init_density=0.01,
+            num_levels=8,
+            max_res=512,
+            log2_hashmap_size=15,
+            hidden_dim=32,
+            hidden_dim_color=32,
+            num_proposal_samples_per_ray=(48, 24),
+            num_nerf_samples_per_ray=24,
+            proposal_net_args_list=[
+                {"hidden_dim": 16, "log2_hashmap_size": 15, "num_levels": 5, "max_res": 128, "use_linear": False},
+                {"hidden_dim": 16, "log2_hashmap_size": 15, "num_levels": 5, "max_res": 256, "use_linear": False},
+            ],
+            camera_optimizer=CameraOptimizerConfig(mode="off"),
+        ),
+    ),
+    optimizers={
+        "proposal_networks": _adam(1e-2, 1e-3, 2000),
+        "fields": _adam(1e-2, 1e-3, 2000),
+        "camera_opt": _adam(1e-3, 1e-4, 2000),
+    },
+    viewer=ViewerConfig(num_rays_per_chunk=1 << 13),
+    vis="viewer",
+)
+
+fluonerf_vanilla_config = TrainerConfig(
+    method_name="fluonerf-vanilla",
+    steps_per_eval_batch=500,
+    steps_per_eval_image=5000,
+    steps_per_save=5000,
+    max_num_iterations=80000,  # the paper's 80k iterations
+    mixed_precision=False,
+    pipeline=VanillaPipelineConfig(
+        datamanager=_datamanager(2048),  # the paper's batch of 2048 rays
+        model=FluoNeRFVanillaModelConfig(eval_num_rays_per_chunk=1 << 12),
+    ),
+    optimizers={"fields": _adam(5e-4, 5e-5, 80000)},
+    viewer=ViewerConfig(num_rays_per_chunk=1 << 12),
+    vis="viewer",
+)
+
+fluonerf_method = MethodSpecification(
+    config=fluonerf_config,
+    description="FluoNeRF: one shared density, one RGB head per primary light, superposition in the loss (fast)",
+)
+fluonerf_cpu_method = MethodSpecification(
+    config=fluonerf_cpu_config, description="FluoNeRF sized for a few CPU cores and small scenes"
+)
+fluonerf_vanilla_method = MethodSpecification(
+    config=fluonerf_vanilla_config,
+    description="FluoNeRF with the paper's network (8x256 MLP, positional encoding, coarse + fine)",
+)
