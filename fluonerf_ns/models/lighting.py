@@ -113,7 +113,7 @@ class LightingMixin:
 
     def image_metrics(self, predicted_linear: Tensor, gt_linear: Tensor) -> Dict[str, float]:
         """PSNR/SSIM on linear values and on 8-bit sRGB-encoded values (as the paper); LPIPS if available."""
-        from torchmetrics.functional import peak_signal_noise_ratio, structural_similarity_index_measure
+        from torchmetrics.functional.image import peak_signal_noise_ratio, structural_similarity_index_measure
 
         def nchw(image: Tensor) -> Tensor:
             return torch.moveaxis(image, -1, 0)[None]
