@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Dict, Type
+from typing import Dict, Tuple, Type
 
 import numpy as np
 import torch
@@ -38,6 +38,8 @@ class FluoNeRFModelConfig(NerfactoModelConfig):
     """In training, evaluate head c only on rays whose coefficient a_c is non-zero."""
     display_exposure: float = 1.0
     """Linear gain before sRGB encoding of the displayed outputs (rgb, primary_*, rgb_*)."""
+    relight_lights: Tuple[str, ...] = ()
+    """Named lights (e.g. D65, A, led:405, blackbody:3000) rendered as extra outputs rgb_<name>, beside the data set's relight_lights."""
     compute_lpips: bool = True
     """Compute LPIPS in evaluation when torchvision's AlexNet weights are already on disk (never downloads)."""
     use_appearance_embedding: bool = False

@@ -45,6 +45,8 @@ class FluoNeRFVanillaModelConfig(ModelConfig):
     """In training, evaluate head c only on rays whose coefficient a_c is non-zero."""
     display_exposure: float = 1.0
     """Linear gain before sRGB encoding of displayed outputs."""
+    relight_lights: Tuple[str, ...] = ()
+    """Named lights (e.g. D65, A, led:405, blackbody:3000) rendered as extra outputs rgb_<name>, beside the data set's relight_lights."""
     compute_lpips: bool = True
     """Compute LPIPS when torchvision's AlexNet weights are already on disk (never downloads)."""
     enable_collider: bool = False

@@ -49,19 +49,35 @@ class LightingMixin:
         # per-primary scale of the data's coefficients: the heads learn radiance at O(1)
         self.register_buffer("coeff_scale", torch.tensor(info["coeff_scale"], dtype=torch.float32))  # type: ignore
         self.register_buffer("viewing_coeffs", torch.tensor(info["viewing_coeffs"], dtype=torch.float32))  # type: ignore
-        self.relight_names = list(info.get("relight_coeffs", {}).keys())
-        relight = torch.tensor(
-            [info["relight_coeffs"][n] for n in self.relight_names], dtype=torch.float32
-        ).reshape(len(self.relight_names), num_primaries)
-        self.register_buffer("relight_coeffs", relight)  # type: ignore
         self.primary_spectra = info.get("primary_spectra")
         self.light_fit_config = info.get("light_fit")
+        relight = dict(info.get("relight_coeffs", {}))
+        relight.update(self.fit_named_lights(self.config.relight_lights))  # type: ignore[attr-defined]
+        self.relight_names = list(relight)
+        relight_tensor = torch.tensor([relight[n] for n in self.relight_names], dtype=torch.float32)
+        self.register_buffer("relight_coeffs", relight_tensor.reshape(len(self.relight_names), num_primaries))  # type: ignore
         self._return_primary_stack = False
         self.lpips = None
         if self.config.compute_lpips and lpips_weights_present():  # type: ignore[attr-defined]
             from torchmetrics.image.lpip import LearnedPerceptualImagePatchSimilarity
 
             self.lpips = LearnedPerceptualImagePatchSimilarity(normalize=True)
+
+    def fit_named_lights(self, names) -> Dict[str, List[float]]:
+        """Coefficients of named lights (see ``fluonerf_ns.spectra.lights``) fitted onto the primaries' spectra."""
+        if not names:
+            return {}
+        if self.primary_spectra is None:
+            raise ValueError(
+                f"relight_lights {list(names)} need the data set's 'primary_spectra' to be fitted onto the primaries"
+            )
+        import numpy as np
+
+        from fluonerf_ns.spectra.fitting import fit_light
+        from fluonerf_ns.spectra.lights import named_light
+
+        spectra = np.asarray(self.primary_spectra, dtype=np.float64)
+        return {name: fit_light(named_light(name), spectra, self.light_fit_config, name=name).coeffs.tolist() for name in names}
 
     @property
     def num_primaries(self) -> int:
