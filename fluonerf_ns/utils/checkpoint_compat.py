@@ -22,7 +22,7 @@ def _numpy_scalar_reconstructor():
 
 def numpy_safe_globals() -> list:
     """The objects that nerfstudio checkpoints need beyond torch's default allowlist."""
-    dtype_classes = [type(np.dtype(name)) for name in np.sctypeDict.keys() if isinstance(name, str)]
+    dtype_classes = sorted({type(np.dtype(scalar_type)) for scalar_type in np.sctypeDict.values()}, key=str)
     unique = list(dict.fromkeys([_numpy_scalar_reconstructor(), np.dtype, *dtype_classes]))
     return unique
 
