@@ -1,0 +1,198 @@
+"""The main job: generate a synthetic fluorescent scene, train fluonerf, evaluate under novel lights,
+render a relit result. CPU-sized by default (about 10 minutes on 2 cores).
+
+    fluonerf-demo                                  # pumpkin scene, display rig, 64 x 64
+    fluonerf-demo --rig lightstage --scene cube-and-ball
+    fluonerf-demo --method fluonerf --device cuda --resolution 256 --iterations 30000
+
+Writes under --output-dir: the data set, the nerfstudio run, ``ns_eval.json`` (nerfstudio's
+ns-eval), ``per_light_metrics.json`` / ``.md`` (per-light and masked metrics beside the oracle
+ceiling), and ``relit_view.png`` (a held-out view under every test light: ground truth, ours, error × 10).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import List, Literal
+
+import numpy as np
+import tyro
+from rich.console import Console
+
+CONSOLE = Console()
+
+
+def _tool(name: str) -> str:
+    """A console script of this environment (ns-train, ns-eval, ...)."""
+    candidate = Path(sys.executable).with_name(name)
+    return str(candidate) if candidate.exists() else name
+
+
+def _run(command: List[str], log: Path) -> None:
+    CONSOLE.print(f"[bold]$ {' '.join(command)}[/bold]  (log: {log})")
+    with open(log, "w") as handle:
+        result = subprocess.run(command, stdout=handle, stderr=subprocess.STDOUT, env=dict(os.environ))
+    if result.returncode != 0:
+        tail = log.read_text()[-3000:]
+        raise SystemExit(f"command failed ({result.returncode}): {' '.join(command)}\n{tail}")
+
+
+@dataclass
+class Demo:
+    """Generate, train, evaluate under novel lights, render relit."""
+
+    output_dir: Path = Path("outputs/demo")
+    """Everything goes here."""
+    scene: Literal["pumpkin", "cube-and-ball", "woodwork", "brighteners"] = "pumpkin"
+    """Built-in synthetic scene."""
+    rig: Literal["display", "lightstage"] = "display"
+    """Capture rig: colour display (C, M, Y) or 12-LED light stage."""
+    resolution: int = 64
+    """Image size in pixels."""
+    num_train_views: int = 60
+    """Training viewpoints (one primary each, the paper's protocol)."""
+    num_test_views: int = 3
+    """Held-out viewpoints, each under every test light."""
+    method: str = "fluonerf-cpu"
+    """nerfstudio method to train (fluonerf-cpu, fluonerf, fluonerf-vanilla)."""
+    iterations: int = 2000
+    """Training iterations."""
+    device: Literal["cpu", "cuda"] = "cpu"
+    """Where to train."""
+    seed: int = 0
+    """Seed of the scene generator."""
+
+    def main(self) -> None:
+        from fluonerf_ns.synth.config import SynthConfig
+        from fluonerf_ns.synth.generate import generate
+
+        self.output_dir.mkdir(parents=True, exist_ok=True)
+        data_dir = self.output_dir / "data" / f"{self.scene}-{self.rig}-{self.resolution}"
+        start = time.perf_counter()
+        if not (data_dir / "transforms.json").is_file():
+            generate(
+                SynthConfig(
+                    scene=self.scene,
+                    rig=self.rig,
+                    output_dir=data_dir,
+                    resolution=self.resolution,
+                    num_train_views=self.num_train_views,
+                    num_test_views=self.num_test_views,
+                    seed=self.seed,
+                )
+            )
+        CONSOLE.print(f"data set: {data_dir} ({time.perf_counter() - start:.0f} s)")
+
+        runs = self.output_dir / "runs"
+        train_start = time.perf_counter()
+        _run(
+            [
+                _tool("ns-train"), self.method,
+                "--data", str(data_dir),
+                "--output-dir", str(runs),
+                "--experiment-name", data_dir.name,
+                "--timestamp", "demo",
+                "--max-num-iterations", str(self.iterations),
+                "--steps-per-save", str(self.iterations),
+                "--vis", "tensorboard",
+                "--machine.device-type", self.device,
+                "--viewer.quit-on-train-completion", "True",
+            ],
+            self.output_dir / "train.log",
+        )
+        train_seconds = time.perf_counter() - train_start
+        config_path = runs / data_dir.name / self.method / "demo" / "config.yml"
+        CONSOLE.print(f"trained {self.iterations} iterations in {train_seconds:.0f} s -> {config_path}")
+
+        _run(
+            [_tool("ns-eval"), "--load-config", str(config_path), "--output-path", str(self.output_dir / "ns_eval.json")],
+            self.output_dir / "eval.log",
+        )
+        self.evaluate_and_render(config_path, data_dir, train_seconds)
+
+    def evaluate_and_render(self, config_path: Path, data_dir: Path, train_seconds: float) -> None:
+        from nerfstudio.utils.eval_utils import eval_setup
+
+        from fluonerf_ns.dataparsers.fluonerf_dataparser import COEFFS_KEY
+        from fluonerf_ns.eval.evaluate import evaluate_pipeline, markdown_table, oracle_rows
+
+        _, pipeline, _, _ = eval_setup(config_path, test_mode="test")
+        result = evaluate_pipeline(pipeline, data_dir)
+        dataset = pipeline.datamanager.eval_dataset
+        coeffs = {
+            str(Path(f).resolve().relative_to(data_dir.resolve())): dataset.cameras.metadata[COEFFS_KEY][i].double().numpy()
+            for i, f in enumerate(dataset.image_filenames)
+        }
+        oracle = oracle_rows(data_dir, coeffs)
+        report = {
+            "config": str(config_path),
+            "train_seconds": train_seconds,
+            "iterations": self.iterations,
+            "fluonerf": result["summary"],
+            "oracle": oracle["summary"],
+            "per_frame": result["per_frame"],
+        }
+        (self.output_dir / "per_light_metrics.json").write_text(json.dumps(report, indent=1))
+        table = (
+            f"## fluonerf ({self.method}, {self.iterations} iterations, {train_seconds:.0f} s)\n\n"
+            + markdown_table(result["summary"])
+            + "\n\n## oracle (exact primary images, fitted coefficients)\n\n"
+            + markdown_table(oracle["summary"])
+            + "\n"
+        )
+        (self.output_dir / "per_light_metrics.md").write_text(table)
+        CONSOLE.print(table)
+        self.render_relit_view(pipeline, data_dir, result)
+
+    def render_relit_view(self, pipeline, data_dir: Path, result) -> None:
+        import cv2
+
+        from fluonerf_ns.dataparsers.fluonerf_dataparser import COEFFS_KEY
+        from fluonerf_ns.eval.relighting_metrics import encode_8bit, load_ground_truth, test_frames
+        from fluonerf_ns.models.superposition import compose
+
+        frames = test_frames(data_dir)
+        view = frames[0].view_id
+        dataset = pipeline.datamanager.eval_dataset
+        index_by_file = {str(Path(f).resolve()): i for i, f in enumerate(dataset.image_filenames)}
+        rows = []
+        stack = None
+        for frame in [f for f in frames if f.view_id == view]:
+            index = index_by_file[str((data_dir / frame.file_path).resolve())]
+            if stack is None:
+                stack = pipeline.model.render_primary_images(dataset.cameras[index : index + 1])
+            predicted = compose(stack.permute(1, 2, 0, 3), dataset.cameras.metadata[COEFFS_KEY][index]).cpu().numpy()
+            gt = load_ground_truth(frame)
+            error = np.clip(np.abs(predicted - gt) * 10.0, 0, 1)
+            tiles = [encode_8bit(gt), encode_8bit(predicted), encode_8bit(error)]
+            row = np.concatenate(tiles, axis=1)
+            rows.append((frame.light_name, row))
+        zoom = max(1, 192 // rows[0][1].shape[0])
+        pictures = []
+        for name, row in rows:
+            row = cv2.resize((row * 255).astype(np.uint8), None, fx=zoom, fy=zoom, interpolation=cv2.INTER_NEAREST)
+            label = np.zeros((row.shape[0], 90, 3), np.uint8)
+            cv2.putText(label, name, (4, row.shape[0] // 2), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1)
+            pictures.append(np.concatenate([label, row], axis=1))
+        header = np.zeros((24, pictures[0].shape[1], 3), np.uint8)
+        width = rows[0][1].shape[1] // 3 * zoom
+        for column, text in enumerate(["ground truth", "fluonerf", "|error| x 10"]):
+            cv2.putText(header, text, (90 + column * width + 4, 17), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1)
+        sheet = np.concatenate([header, *pictures], axis=0)
+        path = self.output_dir / "relit_view.png"
+        cv2.imwrite(str(path), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
+        CONSOLE.print(f"relit held-out view under every test light: {path}")
+
+
+def entrypoint() -> None:
+    tyro.cli(Demo).main()
+
+
+if __name__ == "__main__":
+    entrypoint()
