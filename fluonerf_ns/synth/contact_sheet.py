@@ -11,6 +11,7 @@ shows how much of the brightness is fluorescence.
 from __future__ import annotations
 
 import functools
+import warnings
 from pathlib import Path
 from typing import List, Sequence, Tuple
 
@@ -33,7 +34,10 @@ def _correction_matrix_cached(sensitivities_bytes: bytes, shape: Tuple[int, int]
     for patch in colour_checker_names():
         reflectance = colour_checker_reflectance(patch)
         camera_rgb.append(camera_response(reflectance * d65, sensitivities))
-        xyz = colour.sd_to_XYZ(grid_to_sd(reflectance), illuminant=grid_to_sd(d65)) / 100.0
+        with warnings.catch_warnings():
+            # colour aligns our 300..780 nm grid to the CMFs' range, and says so
+            warnings.simplefilter("ignore")
+            xyz = colour.sd_to_XYZ(grid_to_sd(reflectance), illuminant=grid_to_sd(d65)) / 100.0
         target.append(colour.XYZ_to_RGB(xyz, "sRGB", apply_cctf_encoding=False))
     camera_rgb, target = np.asarray(camera_rgb), np.asarray(target)
     return np.linalg.lstsq(camera_rgb, target, rcond=None)[0]

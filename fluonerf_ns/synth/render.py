@@ -153,21 +153,28 @@ class ViewRender:
         responses = np.einsum("mcn,kn->kmc", transfer, np.atleast_2d(np.asarray(spectra, float)))
         return np.einsum("mhw,kmc->khwc", self.coverage[emitters], responses)
 
-    def edge_mask(self, radius: int = 1, relative_jump: float = 0.03) -> np.ndarray:
-        """Pixels within ``radius`` of a depth discontinuity (relative jump, or hit next to miss)."""
-        depth = self.depth
-        finite = np.isfinite(depth)
-        safe = np.where(finite, depth, 0.0)
-        edge = np.zeros(depth.shape, bool)
+    def edge_mask(self, radius: int = 1, threshold: float = 0.05) -> np.ndarray:
+        """Pixels within ``radius`` of a depth discontinuity or sharp crease, or next to a pixel that hits nothing.
+
+        Inverse depth is affine in pixel coordinates on a plane, so its second difference is zero
+        on planes, small on smooth curved surfaces and large across an occlusion boundary: a
+        pixel is an edge where |Δ²(1/z)| exceeds ``threshold`` · 1/z along a row, column or diagonal.
+        """
+        finite = np.isfinite(self.depth)
+        inverse = np.where(finite, 1.0 / np.where(finite, self.depth, 1.0), 0.0)
+        height, width = inverse.shape
+        padded = np.pad(inverse, 1, mode="edge")
+        padded_finite = np.pad(finite, 1, mode="edge")
+        centre = padded[1:-1, 1:-1]
+        edge = np.zeros((height, width), bool)
         for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
-            a = safe[max(dy, 0) :, max(dx, 0) : depth.shape[1] + min(dx, 0)]
-            b = safe[: depth.shape[0] - dy, max(-dx, 0) : depth.shape[1] - max(dx, 0)]
-            fa = finite[max(dy, 0) :, max(dx, 0) : depth.shape[1] + min(dx, 0)]
-            fb = finite[: depth.shape[0] - dy, max(-dx, 0) : depth.shape[1] - max(dx, 0)]
-            jump = (fa != fb) | (fa & fb & (np.abs(a - b) > relative_jump * np.minimum(a, b)))
-            edge[max(dy, 0) :, max(dx, 0) : depth.shape[1] + min(dx, 0)] |= jump
-            edge[: depth.shape[0] - dy, max(-dx, 0) : depth.shape[1] - max(dx, 0)] |= jump
-        for _ in range(max(radius - 1, 0)):
+            before = padded[1 - dy : 1 - dy + height, 1 - dx : 1 - dx + width]
+            after = padded[1 + dy : 1 + dy + height, 1 + dx : 1 + dx + width]
+            second = np.abs(before - 2.0 * centre + after)
+            edge |= second > threshold * np.maximum(centre, 1e-12)
+            edge |= padded_finite[1 - dy : 1 - dy + height, 1 - dx : 1 - dx + width] != finite
+            edge |= padded_finite[1 + dy : 1 + dy + height, 1 + dx : 1 + dx + width] != finite
+        for _ in range(max(radius, 0)):
             grown = edge.copy()
             grown[1:] |= edge[:-1]
             grown[:-1] |= edge[1:]

@@ -268,16 +268,17 @@ def _floor_and_backdrop(lib: MaterialLibrary, backdrop: str, seed: int) -> List[
     ]
     objects = []
     if backdrop == "wall":
-        floor = trimesh.creation.box(extents=(4.0, 3.2, 0.05))
-        objects.append(_object("floor", floor, _transform((0.0, -0.3, -0.025)), tile, floor_layers))
-        wall = trimesh.creation.box(extents=(4.0, 0.05, 2.2))
+        # wide enough that every camera of the display rig's arc sees only floor and wall
+        floor = trimesh.creation.box(extents=(16.0, 4.4, 0.05))
+        objects.append(_object("floor", floor, _transform((0.0, -0.9, -0.025)), tile, floor_layers))
+        wall = trimesh.creation.box(extents=(16.0, 0.05, 3.0))
         paint = lib.reflective("munsell:10YR 8/2")
         blue_grey = lib.reflective("munsell:5B 7/2")
         objects.append(
             _object(
                 "wall",
                 wall,
-                _transform((0.0, 1.3, 1.1)),
+                _transform((0.0, 1.3, 1.5)),
                 paint,
                 [(blue_grey, lambda p, n: textures.smoothstep(0.45, 0.6, textures.fbm(p, 0.25, _seeded(seed, 2))))],
             )
