@@ -1,0 +1,307 @@
+"""``fluonerf-render``: ns-render's camera-path, interpolate and spiral, relit under any lights.
+
+Each subcommand is ns-render's own class (same options, same defaults) with light options added.
+Without any light (no ``--light``, no ``--light-sweep``, no lights in the camera path) it runs
+ns-render's own code unchanged. With lights, every frame is one field evaluation of all the
+primaries, recomposed for each light: one output per light (``--layout separate``) or all side
+by side (``--layout side-by-side``). Lights may change along the path: ``--light-sweep`` or light
+keyframes in the camera-path JSON (see docs/rendering.md).
+
+    fluonerf-render spiral --load-config outputs/.../config.yml --light D65 A blackbody:3000
+    fluonerf-render interpolate --load-config ... --light-sweep led:380:700 --label-lights
+    fluonerf-render camera-path --load-config ... --camera-path-filename path_with_lights.json
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import List, Literal, Optional, Union
+
+import tyro
+from typing_extensions import Annotated
+
+from nerfstudio.scripts.render import RenderCameraPath, RenderInterpolated, SpiralRender
+from nerfstudio.utils import colormaps
+from nerfstudio.utils.rich_utils import CONSOLE
+
+from fluonerf_ns.render.ffmpeg import ensure_ffmpeg_on_path
+from fluonerf_ns.render.lights import (
+    LightContext,
+    LightKey,
+    LightSpecError,
+    LightTrack,
+    Normalization,
+    camera_path_frame_positions,
+    camera_path_light_keys,
+    constant_track,
+    lights_at,
+    make_track,
+    parse_light,
+    parse_sweep,
+    sweep_positions,
+    unique_labels,
+)
+from fluonerf_ns.render.trajectory import RenderResult, render_relit_trajectory
+
+
+@dataclass
+class RelightOptions:
+    """Options fluonerf-render adds to ns-render's."""
+
+    light: List[str] = field(default_factory=list)
+    """Lights to render under, each its own output (one field evaluation per frame for all of them): a named light (D65, A, FL2, blackbody:3000, led:450[:12], 'display:Apple Studio Display:C'), a primary's name, a spectrum CSV (file.csv or file.csv:column), or comma-separated coefficients, one per primary (0.2,0.5,0.3). Prefix NAME= to name the output, suffix *F to scale the light's power (blackbody:3000*0.5)."""
+    light_sweep: List[str] = field(default_factory=list)
+    """Lights that change from the first frame to the last: led:380:700[:half width nm] (an LED's peak), blackbody:2000:9000 (a temperature), or LIGHT~LIGHT[~LIGHT...] through any lights, evenly spaced."""
+    layout: Literal["separate", "side-by-side"] = "separate"
+    """With several lights: one output per light (<output>_<light>), or one output with the lights side by side."""
+    light_normalization: Literal["none", "sum", "white"] = "none"
+    """Scale every frame's light to the viewing light's power: 'sum' of coefficients, or 'white': the camera's summed response to a white reflector (keeps a sweep's brightness steady). 'none': lights as given."""
+    exposure: float = 1.0
+    """Linear gain on the relit images before display encoding (on top of the model's display_exposure)."""
+    label_lights: bool = False
+    """Write the current light's name on each frame."""
+    timing: bool = False
+    """Print the time per frame: field evaluation, composition per light, writing."""
+    crf: Optional[float] = None
+    """H.264 constant rate factor of MP4 outputs (lower is better; 0 lossless luma); default: mediapy's."""
+
+
+def _no_flag(kind):
+    return tyro.conf.FlagConversionOff[kind]
+
+
+class _RelitMixin:
+    """The light handling shared by the three subcommands (mixed into ns-render's classes)."""
+
+    def _context(self, model) -> LightContext:
+        return LightContext.from_model(model)
+
+    def _tracks(self, model, num_frames: int, keys: Optional[List[LightKey]], base_dir: Path) -> List[LightTrack]:
+        context = self._context(model)
+        normalization: Normalization = self.light_normalization  # type: ignore[attr-defined]
+        tracks: List[LightTrack] = []
+        if keys:
+            lights = lights_at(keys, camera_path_frame_positions(num_frames), context)
+            tracks.append(make_track("path", lights, context, normalization))
+        for spec in self.light:  # type: ignore[attr-defined]
+            light = parse_light(spec, context, Path.cwd(), f"--light {spec!r}")
+            tracks.append(constant_track(light, num_frames, context, normalization))
+        for spec in self.light_sweep:  # type: ignore[attr-defined]
+            sweep_keys, label = parse_sweep(spec, context, Path.cwd())
+            lights = lights_at(sweep_keys, sweep_positions(num_frames), context)
+            tracks.append(make_track(label, lights, context, normalization))
+        unique_labels(tracks)
+        warn_level = context.fit_config.warn_response_error if context.fit_config is not None else 0.05
+        for track in tracks:
+            worst, which = track.worst_fit()
+            if worst > warn_level:
+                CONSOLE.print(
+                    f"[yellow]light {track.label}: {which} lies outside what the primaries can make "
+                    f"(predicted response error up to {worst:.1%})"
+                )
+        return tracks
+
+    def _relit_requested(self, keys: Optional[List] = None) -> bool:
+        return bool(self.light or self.light_sweep or keys)  # type: ignore[attr-defined]
+
+    def _check_supported(self) -> None:
+        if self.render_nearest_camera or self.check_occlusions:
+            raise LightSpecError(
+                "--render-nearest-camera / --check-occlusions are not supported with lights; use ns-render for those"
+            )
+
+    def _render(self, pipeline, cameras, tracks: List[LightTrack], seconds: float, crop_data=None) -> RenderResult:
+        output_path = Path(self.output_path)  # type: ignore[attr-defined]
+        if self.output_format == "video" and output_path.suffix == "":  # type: ignore[attr-defined]
+            output_path = output_path.with_suffix(".mp4")
+        if self.camera_idx is not None:  # type: ignore[attr-defined]
+            cameras.metadata = {"cam_idx": self.camera_idx}  # type: ignore[attr-defined]
+        CONSOLE.print(
+            f"[bold green]Rendering {cameras.size} frames under {len(tracks)} light(s): "
+            + ", ".join(track.label for track in tracks)
+        )
+        result = render_relit_trajectory(
+            pipeline,
+            cameras,
+            tracks,
+            output_path,
+            rendered_output_names=self.rendered_output_names,  # type: ignore[attr-defined]
+            layout=self.layout,  # type: ignore[attr-defined]
+            output_format=self.output_format,  # type: ignore[attr-defined]
+            image_format=self.image_format,  # type: ignore[attr-defined]
+            jpeg_quality=self.jpeg_quality,  # type: ignore[attr-defined]
+            seconds=seconds,
+            rendered_resolution_scaling_factor=1.0 / self.downscale_factor,  # type: ignore[attr-defined]
+            crop_data=crop_data,
+            exposure=self.exposure,  # type: ignore[attr-defined]
+            label_lights=self.label_lights,  # type: ignore[attr-defined]
+            depth_near_plane=self.depth_near_plane,  # type: ignore[attr-defined]
+            depth_far_plane=self.depth_far_plane,  # type: ignore[attr-defined]
+            colormap_options=self.colormap_options,  # type: ignore[attr-defined]
+            crf=self.crf,  # type: ignore[attr-defined]
+        )
+        _print_result(result, self.timing)  # type: ignore[attr-defined]
+        return result
+
+
+def _print_result(result: RenderResult, timing: bool) -> None:
+    from rich import box, style
+    from rich.panel import Panel
+    from rich.table import Table
+
+    table = Table(title=None, show_header=False, box=box.MINIMAL, title_style=style.Style(bold=True))
+    for label, path in result.outputs.items():
+        table.add_row(label, str(path))
+    table.add_row("lights", str(result.lights_file))
+    CONSOLE.print(Panel(table, title="[bold][green]:tada: Render Complete :tada:[/bold]", expand=False))
+    if timing:
+        CONSOLE.print(result.stats.table())
+        per_frame = result.stats.per_frame_ms()
+        CONSOLE.print(
+            f"timing: {result.stats.num_lights} light(s), {result.stats.width}x{result.stats.height}, "
+            f"{result.stats.num_frames} frames: {per_frame['total']:.1f} ms/frame "
+            f"(field {per_frame['field']:.1f}, compose {per_frame['compose_all_lights']:.1f}, write {per_frame['write']:.1f})",
+            soft_wrap=True,
+        )
+
+
+def _eval_setup(config: Path, eval_num_rays_per_chunk: Optional[int], test_mode: str):
+    from nerfstudio.utils.eval_utils import eval_setup
+
+    _, pipeline, _, _ = eval_setup(config, eval_num_rays_per_chunk=eval_num_rays_per_chunk, test_mode=test_mode)
+    return pipeline
+
+
+@dataclass
+class RelitCameraPath(RelightOptions, RenderCameraPath, _RelitMixin):
+    """Render a camera path (from the viewer or written by hand); keyframes may carry lights."""
+
+    lights_from_path: bool = True
+    """Use the lights in the camera-path JSON (keyframes[k].light, camera_path[i].light, light_keyframes, light)."""
+    render_nearest_camera: _no_flag(bool) = False  # type: ignore[valid-type]
+    """Whether to render the nearest training camera to the rendered camera."""
+    check_occlusions: _no_flag(bool) = False  # type: ignore[valid-type]
+    """If true, checks line-of-sight occlusions when computing camera distance and rejects cameras not visible to each other"""
+    colormap_options: _no_flag(colormaps.ColormapOptions) = colormaps.ColormapOptions()  # type: ignore[valid-type]
+    """Colormap options."""
+
+    def main(self) -> None:
+        ensure_ffmpeg_on_path()
+        camera_json = json.loads(Path(self.camera_path_filename).read_text(encoding="utf-8"))
+        has_lights = self.lights_from_path and _json_has_lights(camera_json)
+        if not self._relit_requested([True] if has_lights else None):
+            return super().main()
+        self._check_supported()
+        from nerfstudio.cameras.camera_paths import get_path_from_json
+        from nerfstudio.cameras.cameras import CameraType
+        from nerfstudio.scripts.render import get_crop_from_json
+
+        pipeline = _eval_setup(self.load_config, self.eval_num_rays_per_chunk, "inference")
+        crop_data = get_crop_from_json(camera_json)
+        cameras = get_path_from_json(camera_json)
+        if cameras.camera_type[0] in (CameraType.OMNIDIRECTIONALSTEREO_L.value, CameraType.VR180_L.value):
+            raise LightSpecError("stereo (ODS / VR180) camera paths are not supported with lights; use ns-render")
+        keys = None
+        if has_lights:
+            keys = camera_path_light_keys(
+                camera_json, self._context(pipeline.model), Path(self.camera_path_filename).parent,
+                source=str(self.camera_path_filename),
+            )
+        tracks = self._tracks(pipeline.model, int(cameras.size), keys, Path(self.camera_path_filename).parent)
+        self._render(pipeline, cameras, tracks, float(camera_json["seconds"]), crop_data)
+
+
+def _json_has_lights(camera_json: dict) -> bool:
+    if camera_json.get("light") is not None or camera_json.get("light_keyframes"):
+        return True
+    entries = list(camera_json.get("keyframes") or []) + list(camera_json.get("camera_path") or [])
+    return any(isinstance(entry, dict) and entry.get("light") is not None for entry in entries)
+
+
+@dataclass
+class RelitInterpolated(RelightOptions, RenderInterpolated, _RelitMixin):
+    """Render a trajectory that interpolates between training or eval cameras, under lights."""
+
+    order_poses: _no_flag(bool) = False  # type: ignore[valid-type]
+    """Whether to order camera poses by proximity."""
+    render_nearest_camera: _no_flag(bool) = False  # type: ignore[valid-type]
+    """Whether to render the nearest training camera to the rendered camera."""
+    check_occlusions: _no_flag(bool) = False  # type: ignore[valid-type]
+    """If true, checks line-of-sight occlusions when computing camera distance and rejects cameras not visible to each other"""
+    colormap_options: _no_flag(colormaps.ColormapOptions) = colormaps.ColormapOptions()  # type: ignore[valid-type]
+    """Colormap options."""
+
+    def main(self) -> None:
+        ensure_ffmpeg_on_path()
+        if not self._relit_requested():
+            return super().main()
+        self._check_supported()
+        from nerfstudio.cameras.camera_paths import get_interpolated_camera_path
+
+        pipeline = _eval_setup(self.load_config, self.eval_num_rays_per_chunk, "test")
+        dataset = pipeline.datamanager.eval_dataset if self.pose_source == "eval" else pipeline.datamanager.train_dataset
+        assert dataset is not None
+        cameras = dataset.cameras
+        seconds = self.interpolation_steps * len(cameras) / self.frame_rate
+        camera_path = get_interpolated_camera_path(cameras=cameras, steps=self.interpolation_steps, order_poses=self.order_poses)
+        tracks = self._tracks(pipeline.model, int(camera_path.size), None, Path.cwd())
+        self._render(pipeline, camera_path, tracks, seconds)
+
+
+@dataclass
+class RelitSpiral(RelightOptions, SpiralRender, _RelitMixin):
+    """Render a spiral trajectory around the first eval camera, under lights."""
+
+    render_nearest_camera: _no_flag(bool) = False  # type: ignore[valid-type]
+    """Whether to render the nearest training camera to the rendered camera."""
+    check_occlusions: _no_flag(bool) = False  # type: ignore[valid-type]
+    """If true, checks line-of-sight occlusions when computing camera distance and rejects cameras not visible to each other"""
+    colormap_options: _no_flag(colormaps.ColormapOptions) = colormaps.ColormapOptions()  # type: ignore[valid-type]
+    """Colormap options."""
+
+    def main(self) -> None:
+        ensure_ffmpeg_on_path()
+        if not self._relit_requested():
+            return super().main()
+        self._check_supported()
+        from nerfstudio.cameras.camera_paths import get_spiral_path
+
+        pipeline = _eval_setup(self.load_config, self.eval_num_rays_per_chunk, "test")
+        steps = int(self.frame_rate * self.seconds)
+        camera_start, _ = pipeline.datamanager.eval_dataloader.get_camera(image_idx=0)
+        camera_path = get_spiral_path(camera_start, steps=steps, radius=self.radius)
+        tracks = self._tracks(pipeline.model, int(camera_path.size), None, Path.cwd())
+        self._render(pipeline, camera_path, tracks, self.seconds)
+
+
+Commands = Union[
+    Annotated[RelitCameraPath, tyro.conf.subcommand(name="camera-path")],
+    Annotated[RelitInterpolated, tyro.conf.subcommand(name="interpolate")],
+    Annotated[RelitSpiral, tyro.conf.subcommand(name="spiral")],
+]
+
+
+def entrypoint(args: Optional[List[str]] = None) -> None:
+    """Entrypoint for ``fluonerf-render``."""
+    tyro.extras.set_accent_color("bright_yellow")
+    command = tyro.cli(Commands, args=args)
+    try:
+        command.main()
+    except LightSpecError as error:
+        CONSOLE.print(f"[bold red]fluonerf-render: {error}", soft_wrap=True)
+        sys.exit(2)
+
+
+def get_parser_fn():
+    """The parser, for documentation tools."""
+    return tyro.extras.get_parser(Commands)  # noqa
+
+
+if __name__ == "__main__":
+    entrypoint()
+
+
+__all__ = ["Commands", "RelitCameraPath", "RelitInterpolated", "RelitSpiral", "RelightOptions", "entrypoint"]
