@@ -9,7 +9,10 @@ part only matters for light that fluorescent materials would absorb anyway.
 from __future__ import annotations
 
 import functools
+import json
+import os
 import warnings
+from pathlib import Path
 
 import colour
 import numpy as np
@@ -41,6 +44,41 @@ def colour_checker_reflectance(patch: str, checker: str = DEFAULT_COLOUR_CHECKER
     return np.clip(sd_to_grid(colour.SDS_COLOURCHECKERS[checker][matches[0]], extrapolate="constant"), 0.0, 1.0)
 
 
+def _cache_file() -> Path:
+    root = os.environ.get("FLUONERF_CACHE_DIR") or os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(root) / "fluonerf_ns" / "munsell_jakob2019.json"
+
+
+def _jakob2019_coefficients(notation: str, XYZ: np.ndarray, cmfs, illuminant) -> np.ndarray:
+    """Jakob & Hanika's three sigmoid-polynomial coefficients for XYZ, cached on disk.
+
+    The optimisation takes about a second per colour; the three numbers it finds are kept in
+    a small JSON file in the user's cache folder (keyed by notation and colour-science version)
+    so that generating a scene again is fast. An unwritable cache is silently skipped.
+    """
+    from colour.recovery.jakob2019 import find_coefficients_Jakob2019
+
+    key = f"{notation}|{colour.__version__}"
+    path = _cache_file()
+    try:
+        cache = json.loads(path.read_text())
+    except (OSError, ValueError):
+        cache = {}
+    if key in cache:
+        return np.asarray(cache[key], float)
+    with colour.utilities.domain_range_scale("ignore"):
+        coefficients, _ = find_coefficients_Jakob2019(XYZ, cmfs, illuminant)
+    cache[key] = [float(c) for c in coefficients]
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+        tmp.write_text(json.dumps(cache, indent=0, sort_keys=True))
+        os.replace(tmp, path)
+    except OSError:
+        pass
+    return np.asarray(coefficients, float)
+
+
 @functools.lru_cache(maxsize=256)
 def _munsell_reflectance_cached(notation: str, method: str) -> tuple:
     try:
@@ -53,7 +91,11 @@ def _munsell_reflectance_cached(notation: str, method: str) -> tuple:
         # Munsell renotation data are relative to illuminant C
         illuminant = colour.SDS_ILLUMINANTS["C"]
         if method == "Jakob 2019":
-            sd = colour.XYZ_to_sd(XYZ, method=method, illuminant=illuminant)
+            from colour.colorimetry import handle_spectral_arguments
+            from colour.recovery.jakob2019 import SPECTRAL_SHAPE_JAKOB2019, sd_Jakob2019
+
+            cmfs, illuminant = handle_spectral_arguments(None, illuminant, shape_default=SPECTRAL_SHAPE_JAKOB2019)
+            sd = sd_Jakob2019(_jakob2019_coefficients(notation, XYZ, cmfs, illuminant), cmfs.shape)
         elif method == "Otsu 2018":
             sd = colour.XYZ_to_sd(XYZ, method=method, illuminant=illuminant)
         else:
