@@ -104,13 +104,11 @@ def aggregate(rows: List[Dict]) -> Dict[str, Dict[str, float]]:
         groups["all"].append(row["metrics"])
     summary = {}
     for light, metrics_list in groups.items():
-        keys = metrics_list[0].keys()
-        summary[light] = {
-            key: float(np.nanmean([m[key] for m in metrics_list if np.isfinite(m[key]) or np.isnan(m[key])]))
-            if any(np.isfinite(m[key]) for m in metrics_list)
-            else float("nan")
-            for key in keys
-        }
+        summary[light] = {}
+        for key in metrics_list[0]:
+            values = np.array([m[key] for m in metrics_list], dtype=np.float64)
+            # an exact image has infinite PSNR; NaN marks a metric that does not apply (empty mask)
+            summary[light][key] = float(np.mean(values[~np.isnan(values)])) if (~np.isnan(values)).any() else float("nan")
         summary[light]["count"] = len(metrics_list)
     return summary
 

@@ -1,0 +1,58 @@
+"""The oracle ceiling of a light fit: exact primary images composed with fitted coefficients.
+
+No learned model can beat it, since only the fit of each test light onto the primaries is wrong.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Dict, Optional, Tuple
+
+import numpy as np
+import tyro
+
+from fluonerf_ns.dataparsers.fluonerf_dataparser import parse_lights
+from fluonerf_ns.eval.evaluate import oracle_rows
+from fluonerf_ns.spectra.fitting import LightFitConfig
+
+FITS: Dict[str, LightFitConfig] = {
+    "spectral": LightFitConfig(metric="spectral"),
+    "response": LightFitConfig(metric="response"),
+}
+
+
+def fitted_coefficients(data_dir: Path, fit_config: LightFitConfig) -> Dict[str, np.ndarray]:
+    """Each frame's coefficients with its light fitted by ``fit_config`` (frames given as coefficients keep them)."""
+    transforms = Path(data_dir) / "transforms.json"
+    lights = parse_lights(json.loads(transforms.read_text()), Path(data_dir), transforms, fit_config)
+    return lights.coeffs_by_file
+
+
+def oracle_by_fit(data_dir: Path, fits: Optional[Dict[str, LightFitConfig]] = None) -> Dict[str, Dict]:
+    """{fit name: summary per light} of the oracle for each fit."""
+    return {name: oracle_rows(data_dir, fitted_coefficients(data_dir, config))["summary"] for name, config in (fits or FITS).items()}
+
+
+@dataclass
+class OracleFits:
+    """Print the oracle PSNR of each test light under the plain (paper eq. 4) and the response-aware fit."""
+
+    data: Path
+    """A data set made by fluonerf-synth (it has exact per-primary images of its test views)."""
+    metric: str = "psnr"
+    """Which metric to tabulate (psnr: 8-bit sRGB; psnr_linear; delta_e2000)."""
+
+    def main(self) -> None:
+        results = oracle_by_fit(self.data)
+        lights = [k for k in next(iter(results.values())) if k != "all"] + ["all"]
+        print(f"oracle {self.metric} of {self.data}")
+        print("| light | " + " | ".join(results) + " |")
+        print("|---" * (len(results) + 1) + "|")
+        for light in lights:
+            print(f"| {light} | " + " | ".join(f"{results[f][light][self.metric]:.2f}" for f in results) + " |")
+
+
+def entrypoint() -> None:
+    tyro.cli(OracleFits).main()
