@@ -49,9 +49,9 @@ class BenchHeads:
         results = {}
         for skip in (True, False, True):
             pipeline.model.config.skip_inactive_heads = skip
-            timings = []
+            timings, cpu_timings = [], []
             for step in range(self.iterations + 3):
-                start = time.perf_counter()
+                start, cpu_start = time.perf_counter(), time.process_time()
                 _, loss_dict, _ = pipeline.get_train_loss_dict(step)
                 loss = sum(loss_dict.values())
                 optimizer.zero_grad()
@@ -59,15 +59,15 @@ class BenchHeads:
                 optimizer.step()
                 if step >= 3:
                     timings.append(time.perf_counter() - start)
-            timings.sort()
-            results.setdefault(skip, []).append(timings[len(timings) // 2])
+                    cpu_timings.append(time.process_time() - cpu_start)
+            results.setdefault(skip, []).append((sorted(timings)[len(timings) // 2], sorted(cpu_timings)[len(cpu_timings) // 2]))
         num_primaries = pipeline.model.num_primaries
-        skip_time = min(results[True])
-        full_time = results[False][0]
-        print(f"data: {self.data}  primaries: {num_primaries}  rays/batch: {self.rays_per_batch}  variant: {self.variant}")
-        print(f"median s/iteration, skipping inactive heads: {skip_time:.3f}")
-        print(f"median s/iteration, evaluating all {num_primaries} heads: {full_time:.3f}")
-        print(f"speed-up: {full_time / skip_time:.2f}x")
+        skip_wall, skip_cpu = min(results[True])
+        full_wall, full_cpu = results[False][0]
+        print(f"data: {self.data}  primaries: {num_primaries}  rays/batch: {self.rays_per_batch}  variant: {self.variant}  threads: {torch.get_num_threads()}")
+        print(f"median per iteration, skipping inactive heads: {skip_wall:.3f} s wall, {skip_cpu:.3f} s CPU")
+        print(f"median per iteration, evaluating all {num_primaries} heads: {full_wall:.3f} s wall, {full_cpu:.3f} s CPU")
+        print(f"speed-up: {full_wall / skip_wall:.2f}x wall, {full_cpu / skip_cpu:.2f}x CPU")
 
 
 def entrypoint() -> None:
