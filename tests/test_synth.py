@@ -324,3 +324,22 @@ def test_bad_config_names_the_field():
         SynthConfig(resolution=2).validate()
     with pytest.raises(ValueError, match="bispectral-dir"):
         SynthConfig(materials="bispectral").validate()
+
+
+def test_cli_parses_and_writes(tmp_path, capsys):
+    import tyro
+
+    from fluonerf_ns.synth.cli import main
+
+    out = tmp_path / "woodwork"
+    args = ["--scene", "woodwork", "--rig", "lightstage", "--resolution", "12", "--num-train-views", "3",
+            "--num-test-views", "1", "--output-dir", str(out), "--no-progress", "--led-peaks-nm", "405", "450", "530", "630"]
+    main(tyro.cli(SynthConfig, args=args))
+    assert f"wrote {out}" in capsys.readouterr().out
+    meta = json.loads((out / "transforms.json").read_text())
+    assert meta["primaries"] == ["led405", "led450", "led530", "led630"]
+    scene = json.loads((out / "scene.json").read_text())
+    assert scene["generator"] and scene["seed"] == 0 and scene["protocol"] == "round-robin"
+    assert not any(m["fluorescent"] for m in scene["scene"]["materials"])  # woodwork is purely reflective
+    masks = cv2.imread(str(out / "ground_truth" / "views" / "test_v000_fluorescent_mask.png"), cv2.IMREAD_UNCHANGED)
+    assert masks.max() == 0
