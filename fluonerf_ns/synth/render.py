@@ -98,28 +98,37 @@ def geometric_factor(
     origins = points + SHADOW_EPSILON * geometric_normals
     for e in range(len(emitters.positions)):
         if emitters.directional:
-            omega = np.broadcast_to(emitters.positions[e] / np.linalg.norm(emitters.positions[e]), points.shape)
-            distance = np.full(len(points), 1e6)
-            falloff = np.ones(len(points))
-        else:
-            offset = emitters.positions[e] - origins
-            distance = np.linalg.norm(offset, axis=1)
-            omega = offset / distance[:, None]
-            falloff = 1.0 / np.sum((emitters.positions[e] - points) ** 2, axis=1)
-        cos_surface = np.einsum("nd,nd->n", shading_normals, omega)
+            direction = emitters.positions[e] / np.linalg.norm(emitters.positions[e])
+            cos_surface = shading_normals @ direction
+            lit = (cos_surface > 0) & (geometric_normals @ direction > 0)
+            index = np.flatnonzero(lit)
+            if len(index) == 0:
+                continue
+            rays = np.ascontiguousarray(np.broadcast_to(direction, (len(index), 3)))
+            visible = ~raycaster.occluded(origins[index], rays, np.full(len(index), 1e6))
+            index = index[visible]
+            g[index] += emitters.weights[e] * cos_surface[index]
+            continue
+        offset = emitters.positions[e] - points  # unnormalised ω · d
+        cos_surface = np.einsum("nd,nd->n", shading_normals, offset)
         # light arriving from below the geometric surface is blocked by the surface itself
-        lit = (cos_surface > 0) & (np.einsum("nd,nd->n", geometric_normals, omega) > 0)
+        lit = (cos_surface > 0) & (np.einsum("nd,nd->n", geometric_normals, offset) > 0)
         if emitters.normals is not None:
-            cos_emitter = np.clip(-omega @ emitters.normals[e], 0.0, None)
+            cos_emitter = -(offset @ emitters.normals[e])
             lit &= cos_emitter > 0
-        else:
-            cos_emitter = np.ones(len(points))
         index = np.flatnonzero(lit)
         if len(index) == 0:
             continue
-        visible = ~raycaster.occluded(origins[index], np.ascontiguousarray(omega[index]), distance[index] - SHADOW_EPSILON)
+        to_light = emitters.positions[e] - origins[index]
+        ray_length = np.sqrt(np.einsum("nd,nd->n", to_light, to_light))
+        visible = ~raycaster.occluded(origins[index], to_light / ray_length[:, None], ray_length - SHADOW_EPSILON)
         index = index[visible]
-        g[index] += emitters.weights[e] * cos_surface[index] * cos_emitter[index] * falloff[index]
+        d2 = np.einsum("nd,nd->n", offset[index], offset[index])
+        # cosines are dot products with the unnormalised offset, hence the extra 1/d per cosine
+        contribution = cos_surface[index] / np.sqrt(d2) / d2
+        if emitters.normals is not None:
+            contribution *= cos_emitter[index] / np.sqrt(d2)
+        g[index] += emitters.weights[e] * contribution
     return g / np.pi
 
 
