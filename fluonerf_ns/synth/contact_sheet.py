@@ -4,8 +4,9 @@ Camera RGB is white-balanced to the rig's white (per-channel gains taking a whit
 under it to its camera colour under D65, the same gains for every panel so coloured lights
 look coloured), mapped to linear sRGB by a 3 × 3 colour-correction matrix fitted (least
 squares) on the 24 colour-checker patches under D65, then sRGB-encoded. Each light's pair of panels
-shares one gain (the full render's 99.5th percentile to 0.9), so the row without fluorescence
-shows how much of the brightness is fluorescence.
+shares one gain (the full render's 99.5th percentile to 0.9, at most ``max_relative_gain``
+times the first light's gain so that a near-black render stays black), so the row without
+fluorescence shows how much of the brightness is fluorescence.
 """
 
 from __future__ import annotations
@@ -71,6 +72,7 @@ def contact_sheet(
     white_spectrum: np.ndarray = None,
     min_panel_size: int = 224,
     fluorescent_mask: bool = True,
+    max_relative_gain: float = 100.0,
 ) -> Path:
     """Write the sheet: one column per (label, spectrum, emitter set), rows 'full' and 'no fluorescence'.
 
@@ -90,11 +92,15 @@ def contact_sheet(
         return rgb8
 
     columns: List[np.ndarray] = []
+    first_gain = None
     for label, spectrum, emitters in lights:
         full = view.image(spectrum, emitters)
         reflective = view.image(spectrum, emitters, fluorescence=False)
         scale = float(np.percentile((full @ matrix).max(axis=-1), 99.5))
         gain = 0.9 / scale if scale > 0 else 1.0
+        if first_gain is None:
+            first_gain = gain
+        gain = min(gain, max_relative_gain * first_gain)
         top = _label(to_panel(full, gain), f"{label} (x{gain:.3g})")
         bottom = _label(to_panel(reflective, gain), f"{label}, no fluorescence")
         columns.append(np.concatenate([top, bottom], axis=0))
