@@ -46,6 +46,7 @@ fluonerf_config = TrainerConfig(
             eval_num_rays_per_chunk=1 << 15,
             average_init_density=0.01,
             camera_optimizer=CameraOptimizerConfig(mode="SO3xR3"),
+            implementation="tcnn",  # falls back to torch, with nerfstudio's warning, without tiny-cuda-nn
         ),
     ),
     optimizers={
