@@ -62,6 +62,21 @@ class LightingMixin:
             from torchmetrics.image.lpip import LearnedPerceptualImagePatchSimilarity
 
             self.lpips = LearnedPerceptualImagePatchSimilarity(normalize=True)
+        from fluonerf_ns.viewer.panel import RelightingPanel
+
+        # nerfstudio's viewer finds this ViewerControl on the model and sets up the relighting panel
+        self.relighting_panel = RelightingPanel()
+
+    def get_outputs_for_camera(self, camera, obb_box=None) -> Dict[str, Tensor]:
+        """While the viewer's relighting panel is live, it answers cameras without a light (cached, recomposed)."""
+        panel = getattr(self, "relighting_panel", None)
+        if panel is not None and panel.takes(camera):
+            return panel.outputs_for_camera(self, camera, obb_box)
+        return self.field_outputs_for_camera(camera, obb_box)
+
+    def field_outputs_for_camera(self, camera, obb_box=None) -> Dict[str, Tensor]:
+        """nerfstudio's render of one camera (a field evaluation), whatever the relighting panel does."""
+        return super().get_outputs_for_camera(camera, obb_box=obb_box)  # type: ignore[misc]
 
     def fit_named_lights(self, names) -> Dict[str, List[float]]:
         """Coefficients of named lights (see ``fluonerf_ns.spectra.lights``) fitted onto the primaries' spectra."""
@@ -122,7 +137,7 @@ class LightingMixin:
     def render_primary_images(self, camera) -> Tensor:
         """Linear images of one camera under each primary, [C, H, W, 3] (one field evaluation)."""
         with self.primary_stack():
-            outputs = self.get_outputs_for_camera(camera)  # type: ignore[attr-defined]
+            outputs = self.field_outputs_for_camera(camera)
         stack = outputs[PRIMARY_STACK]
         height, width = stack.shape[:2]
         return stack.reshape(height, width, self.num_primaries, 3).permute(2, 0, 1, 3).contiguous()

@@ -1,0 +1,426 @@
+"""The relighting panel of nerfstudio's web viewer (viser) for both FluoNeRF models.
+
+``LightingMixin`` puts a ``RelightingPanel`` on every FluoNeRF model. nerfstudio's viewer finds
+it there (it collects the ``ViewerControl`` objects of the pipeline) and calls ``_setup``, where
+the panel adds its controls, a folder "Relighting" just above the viewer's tabs:
+
+- a light dropdown: white (the viewing light), the LED and blackbody sliders, hand-set weights,
+  each primary alone, the data set's relight lights, CIE illuminants, narrow-band LEDs;
+- sliders: LED peak (360–700 nm) and half width, colour temperature (1500–10000 K), intensity;
+- "Same power as white": the light's fit is scaled to the radiant power of the white light;
+- one weight slider per primary, following the chosen light (moving one sets the weights by hand);
+- a plot of the target spectrum beside its fit by the primaries, with the fit's residuals.
+
+Models whose data set has no primary spectra get the weight sliders and the coefficient presets
+only, with a note.
+
+From then on the model answers the viewer's cameras (cameras without a light of their own)
+through ``outputs_for_camera``: the C primary images of a view are rendered once and cached
+(keyed on the camera's pose, intrinsics, size and crop box, and on the weights' version) and the
+views are recomposed from them (see ``fluonerf_ns.viewer.relight``). A light change asks the
+viewer's render loop for a frame at its current resolution, which hits the cache.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import TYPE_CHECKING, Any, Dict, List, Optional
+
+import numpy as np
+import torch
+
+from nerfstudio.viewer.viewer_elements import ViewerControl
+
+from fluonerf_ns.dataparsers.fluonerf_dataparser import COEFFS_KEY
+from fluonerf_ns.spectra.grid import WAVELENGTHS_NM
+from fluonerf_ns.viewer.relight import (
+    INTENSITY_RANGE,
+    LED_HALF_WIDTH_RANGE_NM,
+    LED_PEAK_RANGE_NM,
+    SOURCE_BLACKBODY,
+    SOURCE_LED,
+    SOURCE_MANUAL,
+    TEMPERATURE_RANGE_K,
+    VIEW_FLUORESCENCE,
+    VIEW_RGB,
+    VIEW_RGB_LINEAR,
+    VIEW_WHITE,
+    VIEW_WHITE_BALANCED,
+    CachedView,
+    ComposedLight,
+    LightChoice,
+    PrimaryImageCache,
+    Relighter,
+    camera_key,
+    compose_views,
+    slider_step,
+    weight_slider_max,
+    weights_version,
+)
+
+if TYPE_CHECKING:
+    from nerfstudio.viewer.viewer import Viewer
+
+FOLDER_LABEL = "Relighting"
+LABEL_SOURCE = "Light"
+LABEL_PEAK = "LED peak (nm)"
+LABEL_WIDTH = "LED half width (nm)"
+LABEL_TEMPERATURE = "Colour temperature (K)"
+LABEL_INTENSITY = "Intensity"
+LABEL_SAME_POWER = "Same power as white"
+
+
+def weight_label(primary: str) -> str:
+    return f"Weight {primary}"
+
+
+VIEWS_HELP = (
+    "**Views** (Control tab, *Output type*): `rgb` the relit view; `fluorescence` "
+    "|relit − WB(white)|, where the relit view departs from a white balance of the white-light "
+    "view (`white_light`, balanced: `white_balanced`) with gains from a white reflector under "
+    "both lights, seen through the fitted weights; `primary_<name>` one primary alone."
+)
+NO_SPECTRA_NOTE = (
+    "*This model's data set has no primary spectra: spectral lights (LED, blackbody, illuminants) "
+    "cannot be fitted. Set the primary weights by hand or pick a coefficient preset; the "
+    "fluorescence view uses a grey-world white.*"
+)
+
+
+class RelightingPanel(ViewerControl):
+    """Relighting controls and the cached recomposition of the viewer's frames (see module doc)."""
+
+    def __init__(self, cache_size: int = 4) -> None:
+        self.viewer: Optional["Viewer"] = None
+        self.relighter: Optional[Relighter] = None
+        self.cache = PrimaryImageCache(cache_size)
+        self.choice = LightChoice()
+        self.light: Optional[ComposedLight] = None
+        self.live = False
+        self.last_frame: Dict[str, Any] = {}
+        self.frames = {"full render": 0, "recomposed": 0}
+        self._lock = threading.RLock()
+        self._handles: Dict[str, Any] = {}
+        self._weights: List[Any] = []
+        self._primary_keys: List[str] = []
+        self._relight_keys: Dict[str, torch.Tensor] = {}
+        self._composed_keys: set = set()
+        self._weight_max = 1.0
+
+    # ----------------------------------------------------------------------------------------
+    # set-up
+
+    def attach(self, model) -> None:
+        """Read the model's primaries and lights (without a GUI: tests and the benchmark)."""
+        from fluonerf_ns.models.lighting import PRIMARY_STACK, output_name
+
+        spectra = None if model.primary_spectra is None else np.asarray(model.primary_spectra, np.float64)
+        relight = {name: model.relight_coeffs[i].tolist() for i, name in enumerate(model.relight_names)}
+        self.relighter = Relighter(
+            model.primary_names, spectra, model.light_fit_config, model.viewing_coeffs.tolist(), relight
+        )
+        self._primary_keys = [output_name("primary", name) for name in model.primary_names]
+        self._relight_keys = {
+            output_name("rgb", name): model.relight_coeffs[i].detach().cpu() for i, name in enumerate(model.relight_names)
+        }
+        self._composed_keys = {VIEW_RGB, VIEW_RGB_LINEAR, PRIMARY_STACK, *self._primary_keys, *self._relight_keys}
+        self.choice = LightChoice(manual_weights=tuple(self.relighter.white))
+        self.light = self.relighter.light(self.choice)
+        self.live = True
+
+    def _setup(self, viewer: "Viewer") -> None:
+        """Called by nerfstudio's viewer once its GUI is built: add the panel."""
+        super()._setup(viewer)
+        self.attach(viewer.get_model())
+        self._build_gui()
+        self._sync_gui()
+
+    def _build_gui(self) -> None:
+        assert self.relighter is not None and self.viewer is not None
+        relighter = self.relighter
+        gui = self.viser_server.gui
+        stats = getattr(self.viewer, "stats_markdown", None)
+        order = stats.order + 0.5 if stats is not None else None  # just above the viewer's tabs
+        handles = self._handles
+        with gui.add_folder(FOLDER_LABEL, order=order):
+            handles["status"] = gui.add_markdown("")
+            handles["source"] = gui.add_dropdown(
+                LABEL_SOURCE, relighter.source_options(), initial_value=self.choice.source, hint="The light to relight the view with"
+            )
+            if relighter.spectral:
+                handles["peak"] = gui.add_slider(
+                    LABEL_PEAK, *LED_PEAK_RANGE_NM, 1.0, self.choice.led_peak_nm,
+                    hint="Peak wavelength of a narrow-band LED (selects the LED light)",
+                )
+                handles["width"] = gui.add_slider(
+                    LABEL_WIDTH, *LED_HALF_WIDTH_RANGE_NM, 1.0, self.choice.led_half_width_nm,
+                    hint="Half spectral width of the LED (selects the LED light)",
+                )
+                handles["temperature"] = gui.add_slider(
+                    LABEL_TEMPERATURE, *TEMPERATURE_RANGE_K, 50.0, self.choice.temperature_k,
+                    hint="Temperature of a blackbody radiator (selects the blackbody light)",
+                )
+            handles["intensity"] = gui.add_slider(
+                LABEL_INTENSITY, *INTENSITY_RANGE, 0.05, self.choice.intensity, hint="Factor on the light's power"
+            )
+            handles["same_power"] = gui.add_checkbox(
+                LABEL_SAME_POWER, self.choice.same_power,
+                hint="Scale each light's fit to the radiant power of the white (viewing) light",
+            )
+            top = self._weight_max = weight_slider_max(relighter)
+            step = slider_step(top)
+            self._weights = [
+                gui.add_slider(
+                    weight_label(name), 0.0, top, step, float(np.clip(relighter.white[i], 0.0, top)),
+                    hint=f"Coefficient of primary {name} (moving it sets the weights by hand)",
+                )
+                for i, name in enumerate(relighter.primary_names)
+            ]
+            if relighter.spectral:
+                handles["plot"] = gui.add_plotly(self._figure(), aspect=1.35)
+            else:
+                handles["note"] = gui.add_markdown(NO_SPECTRA_NOTE)
+            handles["help"] = gui.add_markdown(VIEWS_HELP)
+
+        handles["source"].on_update(self._on_source)
+        for name in ("peak", "width", "temperature"):
+            if name in handles:
+                handles[name].on_update(lambda event, name=name: self._on_light_slider(name, event))
+        handles["intensity"].on_update(self._on_intensity)
+        handles["same_power"].on_update(self._on_same_power)
+        for index, handle in enumerate(self._weights):
+            handle.on_update(lambda event, index=index: self._on_weight(index, event))
+
+    # ----------------------------------------------------------------------------------------
+    # GUI callbacks (viser's thread pool). Updates the server makes itself come with no client
+    # and are ignored, so that the sliders can follow the light.
+
+    def _on_source(self, event) -> None:
+        if event.client is None:
+            return
+        with self._lock:
+            self.choice.source = event.target.value
+            if self.choice.source == SOURCE_MANUAL:
+                self.choice.manual_weights = tuple(float(h.value) for h in self._weights)
+        self._changed()
+
+    def _on_light_slider(self, name: str, event) -> None:
+        if event.client is None:
+            return
+        with self._lock:
+            value = float(event.target.value)
+            if name == "peak":
+                self.choice.led_peak_nm, self.choice.source = value, SOURCE_LED
+            elif name == "width":
+                self.choice.led_half_width_nm, self.choice.source = value, SOURCE_LED
+            else:
+                self.choice.temperature_k, self.choice.source = value, SOURCE_BLACKBODY
+        self._changed()
+
+    def _on_intensity(self, event) -> None:
+        if event.client is None:
+            return
+        with self._lock:
+            previous, self.choice.intensity = self.choice.intensity, float(event.target.value)
+            if self.choice.source == SOURCE_MANUAL and previous > 0:
+                # hand-set weights are the light: intensity scales them
+                ratio = self.choice.intensity / previous
+                self.choice.manual_weights = tuple(w * ratio for w in self.choice.manual_weights)
+        self._changed()
+
+    def _on_same_power(self, event) -> None:
+        if event.client is None:
+            return
+        with self._lock:
+            self.choice.same_power = bool(event.target.value)
+        self._changed()
+
+    def _on_weight(self, index: int, event) -> None:
+        if event.client is None:
+            return
+        with self._lock:
+            weights = [float(h.value) for h in self._weights]
+            weights[index] = float(event.target.value)
+            self.choice.manual_weights = tuple(weights)
+            self.choice.source = SOURCE_MANUAL
+        self._changed()
+
+    # ----------------------------------------------------------------------------------------
+    # state
+
+    def set_choice(self, **changes) -> ComposedLight:
+        """Change the light choice (fields of ``LightChoice``) without the GUI; returns the new light."""
+        with self._lock:
+            for key, value in changes.items():
+                if not hasattr(self.choice, key):
+                    raise AttributeError(f"LightChoice has no field {key!r}")
+                setattr(self.choice, key, value)
+        return self._update_light()
+
+    def _update_light(self) -> ComposedLight:
+        assert self.relighter is not None
+        with self._lock:
+            try:
+                light = self.relighter.light(self.choice)
+            except ValueError as error:  # e.g. an LED outside the fitting range
+                previous = self.light or self.relighter.light(type(self.choice)())
+                light = ComposedLight(previous.coeffs, previous.label, previous.target, previous.fit, [str(error)])
+            self.light = light
+        return light
+
+    def _changed(self) -> None:
+        self._update_light()
+        self.request_frame()  # first: the frame needs only the coefficients
+        self._sync_gui()
+
+    def coeffs(self) -> np.ndarray:
+        with self._lock:
+            assert self.light is not None
+            return self.light.coeffs.copy()
+
+    def request_frame(self) -> None:
+        """Ask each client's render loop for a frame at its current resolution (no camera move)."""
+        viewer = self.viewer
+        if viewer is None:
+            return
+        from nerfstudio.viewer.render_state_machine import RenderAction
+
+        for client_id, client in viewer.viser_server.get_clients().items():
+            machine = viewer.render_statemachines.get(client_id)
+            if machine is not None:
+                machine.action(RenderAction("step", viewer.get_camera_state(client)))
+
+    # ----------------------------------------------------------------------------------------
+    # rendering
+
+    def takes(self, camera) -> bool:
+        """Whether the panel renders this camera: the panel is live and the camera has no light."""
+        metadata = getattr(camera, "metadata", None) or {}
+        return self.live and COEFFS_KEY not in metadata
+
+    def primary_images(self, model, camera, obb_box=None) -> CachedView:
+        """The view's primary images, from the cache or from one field evaluation."""
+        from fluonerf_ns.models.lighting import PRIMARY_STACK
+
+        key = (camera_key(camera, obb_box), weights_version(model))
+        entry = self.cache.get(key)
+        if entry is not None:
+            return entry
+        with model.primary_stack():
+            outputs = model.field_outputs_for_camera(camera, obb_box=obb_box)
+        stack = outputs[PRIMARY_STACK]
+        height, width = stack.shape[:2]
+        stack = stack.reshape(height, width, model.num_primaries, 3)
+        extras = {k: v for k, v in outputs.items() if k not in self._composed_keys}
+        entry = CachedView(stack, extras)
+        self.cache.put(key, entry)
+        return entry
+
+    def outputs_for_camera(self, model, camera, obb_box=None) -> Dict[str, torch.Tensor]:
+        """The model's outputs for a viewer camera: cached primary images, recomposed under the panel's light."""
+        assert self.relighter is not None
+        start = time.perf_counter()
+        hits = self.cache.hits
+        entry = self.primary_images(model, camera, obb_box)
+        kind = "recomposed" if self.cache.hits > hits else "full render"
+        outputs = compose_views(
+            self.relighter, entry.stack, self.coeffs(), model.encode_for_display, self._primary_keys, self._relight_keys
+        )
+        ordered = {key: outputs.pop(key) for key in (VIEW_RGB, VIEW_FLUORESCENCE, VIEW_WHITE, VIEW_WHITE_BALANCED)}
+        ordered.update(outputs)
+        ordered.update(entry.extras)
+        seconds = time.perf_counter() - start
+        height, width = entry.stack.shape[:2]
+        self.frames[kind] += 1
+        self.last_frame = {"kind": kind, "seconds": seconds, "size": (int(width), int(height))}
+        self._update_status()
+        return ordered
+
+    # ----------------------------------------------------------------------------------------
+    # GUI state
+
+    def _sync_gui(self) -> None:
+        """Weight sliders follow the light; the plot and the status show it."""
+        if not self._handles or self.light is None:
+            return
+        with self._lock:
+            light, source = self.light, self.choice.source
+        if self._handles["source"].value != source:
+            self._handles["source"].value = source
+        if source != SOURCE_MANUAL:
+            for handle, value in zip(self._weights, light.coeffs):
+                clipped = float(np.clip(value, 0.0, self._weight_max))
+                if abs(float(handle.value) - clipped) > 1e-9:
+                    handle.value = clipped
+        if "plot" in self._handles:
+            self._handles["plot"].figure = self._figure()
+        self._update_status()
+
+    def status_text(self) -> str:
+        assert self.relighter is not None
+        with self._lock:
+            light = self.light
+        lines = []
+        if light is not None:
+            weights = " · ".join(f"{n} {c:.4g}" for n, c in zip(self.relighter.primary_names, light.coeffs))
+            lines.append(f"**{light.label}**  \nweights: {weights}")
+            if light.fit is not None:
+                fit = light.fit
+                lines.append(
+                    f"fit residual {fit.spectral_residual:.3f} (spectral), response error "
+                    f"{fit.response_error_reflective:.1%} reflective / {fit.response_error_fluorescent:.1%} fluorescent"
+                )
+            lines.extend(f"⚠ {note}" for note in light.notes)
+        if self.last_frame:
+            frame = self.last_frame
+            width, height = frame["size"]
+            lines.append(
+                f"last frame {width}×{height}: {frame['kind']} in {frame['seconds'] * 1000:.0f} ms "
+                f"({self.frames['recomposed']} recomposed, {self.frames['full render']} full renders)"
+            )
+        return "  \n".join(lines)
+
+    def _update_status(self) -> None:
+        handle = self._handles.get("status")
+        if handle is not None:
+            handle.content = self.status_text()
+
+    def _figure(self):
+        """Plotly figure: the target spectrum, its fit by the primaries and each primary's share."""
+        import plotly.graph_objects as go
+
+        assert self.relighter is not None and self.relighter.spectra is not None
+        with self._lock:
+            light = self.light
+        assert light is not None
+        relighter = self.relighter
+        figure = go.Figure()
+        if light.target is not None:
+            figure.add_trace(
+                go.Scatter(x=WAVELENGTHS_NM, y=light.target, name="target", line=dict(color="black", width=2, dash="dash"))
+            )
+        figure.add_trace(
+            go.Scatter(
+                x=WAVELENGTHS_NM, y=relighter.fitted_spectrum(light.coeffs), name="fit Σ a·P",
+                line=dict(color="#1f77b4", width=3),
+            )
+        )
+        for index, name in enumerate(relighter.primary_names):
+            figure.add_trace(
+                go.Scatter(
+                    x=WAVELENGTHS_NM, y=light.coeffs[index] * relighter.spectra[index], name=f"{name}",
+                    line=dict(width=1, dash="dot"),
+                )
+            )
+        title = "light made by the primaries" if light.fit is None else f"fit residual {light.fit.spectral_residual:.3f}"
+        figure.update_layout(
+            title=dict(text=title, font=dict(size=12), x=0.5),
+            margin=dict(l=35, r=10, t=30, b=30),
+            xaxis=dict(title=dict(text="wavelength (nm)", font=dict(size=10)), range=[WAVELENGTHS_NM[0], WAVELENGTHS_NM[-1]]),
+            yaxis=dict(rangemode="tozero"),
+            legend=dict(orientation="h", y=-0.25, font=dict(size=9)),
+            font=dict(size=10),
+            plot_bgcolor="white",
+        )
+        return figure

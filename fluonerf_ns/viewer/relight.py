@@ -1,0 +1,388 @@
+"""What the viewer's relighting panel computes, without any GUI: lights, fits, views, the cache.
+
+The panel turns a *light choice* (an LED's peak and width, a blackbody temperature, a preset, or
+hand-set weights) into the C coefficients of the primaries, and turns the C primary images of a
+view into the images it shows. Changing the light never queries the field: the primary images
+of the current view are kept (``PrimaryImageCache``) and recomposed, a C×3 weighted sum per pixel.
+
+Views (outputs of the model while the panel is live):
+
+``rgb``
+    the view relit by the chosen light, Σ_c a_c I_c (display-encoded).
+``fluorescence``
+    |relit − WB(white)|: where the relit image departs from a von Kries white balance of the
+    white-light image. ``white`` = Σ_c w_c I_c is the image under the viewing light w (what the
+    viewer shows by default); the per-channel gains are g_k = (Σ_c a_c r_ck) / (Σ_c w_c r_ck),
+    with r_c the camera RGB of a perfect white reflector under primary c, computed from the
+    primaries' spectra and the fit's camera sensitivities. The white reflector under the new
+    light is thus seen *through the fitted coefficients* a, not through the target spectrum.
+    A reflective, spectrally flat surface gives zero; fluorescent surfaces (which re-emit at
+    their own colour, whatever the light) light up. Strongly coloured reflective surfaces under
+    narrow-band lights depart too, less: von Kries scaling is exact only for flat spectra.
+    Without primary spectra, r_c is the grey-world estimate: the mean colour of primary image
+    c over the view.
+``white_light`` / ``white_balanced``
+    the white-light image and its white balance g ⊙ white, the two terms of the difference.
+``primary_<name>``
+    one primary alone at coefficient 1.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from typing import Callable, Dict, List, Mapping, Optional, Sequence, Tuple
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from fluonerf_ns.spectra.camera import DEFAULT_CAMERA, camera_response, camera_sensitivities
+from fluonerf_ns.spectra.fitting import LightFit, LightFitConfig, fit_light
+from fluonerf_ns.spectra.grid import WAVELENGTHS_NM
+from fluonerf_ns.spectra.lights import blackbody, illuminant_names, named_light, single_led
+
+# light sources: the sliders' sources, and prefixes of presets
+SOURCE_LED = "LED (peak/width sliders)"
+SOURCE_BLACKBODY = "Blackbody (temperature slider)"
+SOURCE_MANUAL = "Hand-set weights"
+SOURCE_WHITE = "White (viewing light)"
+
+LED_PEAK_RANGE_NM = (360.0, 700.0)
+LED_HALF_WIDTH_RANGE_NM = (2.0, 60.0)
+TEMPERATURE_RANGE_K = (1500.0, 10000.0)
+INTENSITY_RANGE = (0.0, 4.0)
+
+#: CIE / colour-science illuminants offered as presets (those colour-science ships)
+PRESET_ILLUMINANTS = ("D65", "D50", "A", "FL2", "FL11", "LED-B3", "LED-B5", "LED-RGB1", "LED-V2")
+#: narrow-band LEDs offered as presets (peak nm)
+PRESET_LED_PEAKS_NM = (365, 405, 450, 470, 525, 590, 625)
+
+#: outputs that the panel recomposes from the primary images (everything else is cached)
+VIEW_RGB = "rgb"
+VIEW_FLUORESCENCE = "fluorescence"
+VIEW_WHITE = "white_light"
+VIEW_WHITE_BALANCED = "white_balanced"
+VIEW_RGB_LINEAR = "rgb_linear"
+
+
+@dataclass
+class LightChoice:
+    """What the panel's controls ask for."""
+
+    source: str = SOURCE_WHITE
+    """SOURCE_LED, SOURCE_BLACKBODY, SOURCE_MANUAL, SOURCE_WHITE or a preset label."""
+    led_peak_nm: float = 450.0
+    led_half_width_nm: float = 12.0
+    temperature_k: float = 6500.0
+    intensity: float = 1.0
+    """Factor on the light (not on hand-set weights)."""
+    same_power: bool = True
+    """Scale the light so that its fit onto the primaries has the radiant power of the white light."""
+    manual_weights: Tuple[float, ...] = ()
+
+
+@dataclass
+class ComposedLight:
+    """A light turned into coefficients of the primaries."""
+
+    coeffs: np.ndarray
+    """Final coefficients [C] (power normalisation and intensity applied)."""
+    label: str
+    target: Optional[np.ndarray] = None
+    """Target spectrum [N] at the scale of ``coeffs``, or None for a light given by coefficients."""
+    fit: Optional[LightFit] = None
+    notes: List[str] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class Preset:
+    label: str
+    kind: str  # "spectrum" | "coeffs"
+    spectrum: Optional[np.ndarray] = None
+    coeffs: Optional[np.ndarray] = None
+
+
+class Relighter:
+    """Lights, fits and views of one model's primaries.
+
+    Args:
+        primary_names: the C primaries.
+        primary_spectra: [C, N] spectra on the grid, or None (then only coefficient lights).
+        fit_config: how spectral lights are fitted onto the primaries.
+        white_coeffs: the viewing light's coefficients (the "white" light).
+        relight: the data set's / model's relight lights, name -> coefficients.
+    """
+
+    def __init__(
+        self,
+        primary_names: Sequence[str],
+        primary_spectra: Optional[np.ndarray],
+        fit_config: Optional[LightFitConfig],
+        white_coeffs: Sequence[float],
+        relight: Optional[Mapping[str, Sequence[float]]] = None,
+    ) -> None:
+        self.primary_names = list(primary_names)
+        self.num_primaries = len(self.primary_names)
+        self.spectra = None if primary_spectra is None else np.asarray(primary_spectra, np.float64)
+        if self.spectra is not None and self.spectra.shape != (self.num_primaries, len(WAVELENGTHS_NM)):
+            raise ValueError(f"primary spectra of shape {self.spectra.shape} for {self.num_primaries} primaries")
+        self.fit_config = fit_config or LightFitConfig()
+        self.white = np.asarray(white_coeffs, np.float64).reshape(self.num_primaries)
+        self.relight = {name: np.asarray(c, np.float64).reshape(self.num_primaries) for name, c in (relight or {}).items()}
+        # radiant power of each primary (sum over the grid); unit power without spectra
+        self.primary_power = np.ones(self.num_primaries) if self.spectra is None else self.spectra.sum(axis=1)
+        self.white_power = float(self.white @ self.primary_power)
+        # camera RGB of a white reflector under each primary, [C, 3]
+        self.white_reflector = None
+        if self.spectra is not None:
+            sensitivities = camera_sensitivities(getattr(self.fit_config, "camera", DEFAULT_CAMERA))
+            self.white_reflector = camera_response(self.spectra, sensitivities)
+        self.presets: Dict[str, Preset] = self._make_presets()
+
+    @property
+    def spectral(self) -> bool:
+        return self.spectra is not None
+
+    # ----------------------------------------------------------------------------------------
+    # light choices
+
+    def _make_presets(self) -> Dict[str, Preset]:
+        presets: Dict[str, Preset] = {}
+        for index, name in enumerate(self.primary_names):
+            coeffs = np.zeros(self.num_primaries)
+            coeffs[index] = 1.0
+            presets[f"Primary {name} alone"] = Preset(f"Primary {name} alone", "coeffs", coeffs=coeffs)
+        for name, coeffs in self.relight.items():
+            presets[f"Data set: {name}"] = Preset(f"Data set: {name}", "coeffs", coeffs=coeffs)
+        if self.spectral:
+            known = set(illuminant_names())
+            for name in PRESET_ILLUMINANTS:
+                if name in known:
+                    presets[f"CIE {name}"] = Preset(f"CIE {name}", "spectrum", spectrum=named_light(name))
+            for peak in PRESET_LED_PEAKS_NM:
+                label = f"LED {peak} nm"
+                presets[label] = Preset(label, "spectrum", spectrum=single_led(float(peak)))
+        return presets
+
+    def source_options(self) -> List[str]:
+        """The light dropdown's options, in order."""
+        sliders = [SOURCE_LED, SOURCE_BLACKBODY] if self.spectral else []
+        return [SOURCE_WHITE, *sliders, SOURCE_MANUAL, *self.presets]
+
+    def target_spectrum(self, choice: LightChoice) -> Optional[np.ndarray]:
+        """The spectrum a choice asks for (peak 1), or None for a light given by coefficients."""
+        if choice.source == SOURCE_LED:
+            return single_led(float(choice.led_peak_nm), float(choice.led_half_width_nm))
+        if choice.source == SOURCE_BLACKBODY:
+            return blackbody(float(choice.temperature_k))
+        preset = self.presets.get(choice.source)
+        if preset is not None and preset.kind == "spectrum":
+            return preset.spectrum
+        return None
+
+    def light(self, choice: LightChoice) -> ComposedLight:
+        """Coefficients (and the fit, for spectral lights) of a light choice."""
+        if choice.source == SOURCE_MANUAL:
+            weights = np.asarray(choice.manual_weights or self.white, np.float64).reshape(self.num_primaries)
+            return ComposedLight(np.clip(weights, 0.0, None), "hand-set weights")
+        if choice.source in (SOURCE_LED, SOURCE_BLACKBODY) and not self.spectral:
+            raise ValueError(f"{choice.source} needs primary spectra")
+        notes: List[str] = []
+        target = self.target_spectrum(choice)
+        fit = None
+        if target is not None:
+            fit = fit_light(target, self.spectra, self.fit_config, name=self.label(choice), warn=False)
+            raw = np.asarray(fit.coeffs, np.float64)
+            notes.extend(fit.warnings)
+        elif choice.source == SOURCE_WHITE:
+            raw = self.white.copy()
+        elif choice.source in self.presets:
+            raw = np.asarray(self.presets[choice.source].coeffs, np.float64)
+        else:
+            raise ValueError(f"unknown light source {choice.source!r}")
+        scale = float(choice.intensity)
+        if choice.same_power and choice.source != SOURCE_WHITE:
+            power = float(raw @ self.primary_power)
+            if power > 0 and self.white_power > 0:
+                scale *= self.white_power / power
+            elif not np.any(raw):
+                notes.append("the primaries cannot make any of this light: all coefficients are 0")
+        elif target is not None and not np.any(raw):
+            notes.append("the primaries cannot make any of this light: all coefficients are 0")
+        coeffs = raw * scale
+        return ComposedLight(coeffs, self.label(choice), None if target is None else target * scale, fit, notes)
+
+    @staticmethod
+    def label(choice: LightChoice) -> str:
+        if choice.source == SOURCE_LED:
+            return f"LED {choice.led_peak_nm:.0f} nm (half width {choice.led_half_width_nm:.0f} nm)"
+        if choice.source == SOURCE_BLACKBODY:
+            return f"blackbody {choice.temperature_k:.0f} K"
+        if choice.source == SOURCE_WHITE:
+            return "white (viewing light)"
+        return choice.source
+
+    def fitted_spectrum(self, coeffs: np.ndarray) -> Optional[np.ndarray]:
+        """Σ_c a_c P_c on the grid (the light the primaries actually make)."""
+        return None if self.spectra is None else np.asarray(coeffs, np.float64) @ self.spectra
+
+    # ----------------------------------------------------------------------------------------
+    # views
+
+    def reflector_rgb(self, stack: Tensor) -> Tensor:
+        """Camera RGB of a white reflector under each primary, [C, 3] (grey world without spectra)."""
+        if self.white_reflector is not None:
+            return torch.as_tensor(self.white_reflector, dtype=stack.dtype, device=stack.device)
+        return stack.reshape(-1, self.num_primaries, 3).mean(dim=0)
+
+    def white_balance_gains(self, coeffs: Tensor, stack: Tensor) -> Tensor:
+        """Per-channel gains g = (Σ a_c r_c) / (Σ w_c r_c) of the von Kries white balance, [3]."""
+        reflector = self.reflector_rgb(stack)
+        white = torch.as_tensor(self.white, dtype=stack.dtype, device=stack.device)
+        under_light = coeffs.to(stack) @ reflector
+        under_white = white @ reflector
+        return under_light / under_white.clamp_min(1e-12)
+
+    def views(
+        self, stack: Tensor, coeffs: Sequence[float], encode: Callable[[Tensor], Tensor]
+    ) -> Dict[str, Tensor]:
+        """Recompose the views from linear primary images [..., C, 3]; ``encode`` is the display encoding."""
+        coeffs_t = torch.as_tensor(np.asarray(coeffs, np.float64), dtype=stack.dtype, device=stack.device)
+        white_t = torch.as_tensor(self.white, dtype=stack.dtype, device=stack.device)
+        relit = torch.einsum("c,...cd->...d", coeffs_t, stack)
+        white = torch.einsum("c,...cd->...d", white_t, stack)
+        balanced = white * self.white_balance_gains(coeffs_t, stack)
+        views = {
+            VIEW_RGB: encode(relit),
+            VIEW_FLUORESCENCE: encode((relit - balanced).abs()),
+            VIEW_WHITE: encode(white),
+            VIEW_WHITE_BALANCED: encode(balanced),
+            VIEW_RGB_LINEAR: relit.clamp(0.0, 1.0),
+        }
+        return views
+
+
+def compose_views(
+    relighter: Relighter,
+    stack: Tensor,
+    coeffs: Sequence[float],
+    encode: Callable[[Tensor], Tensor],
+    primary_keys: Sequence[str],
+    relight_keys: Mapping[str, Tensor],
+) -> Dict[str, Tensor]:
+    """All outputs the panel recomposes: the views, each primary alone, each relight light."""
+    outputs = relighter.views(stack, coeffs, encode)
+    for index, key in enumerate(primary_keys):
+        outputs[key] = encode(stack[..., index, :])
+    for key, relight_coeffs in relight_keys.items():
+        outputs[key] = encode(torch.einsum("c,...cd->...d", relight_coeffs.to(stack), stack))
+    return outputs
+
+
+# --------------------------------------------------------------------------------------------
+# the cache of primary images
+
+
+def camera_key(camera, obb_box=None) -> bytes:
+    """Bytes that identify a (single) camera's pose, intrinsics, size, model and crop box."""
+    parts = [
+        camera.camera_to_worlds,
+        camera.fx,
+        camera.fy,
+        camera.cx,
+        camera.cy,
+        camera.width.to(torch.float64),
+        camera.height.to(torch.float64),
+        camera.camera_type.to(torch.float64),
+    ]
+    if camera.distortion_params is not None:
+        parts.append(camera.distortion_params)
+    if camera.times is not None:
+        parts.append(camera.times)
+    if obb_box is not None:
+        parts.extend([obb_box.R, obb_box.T, obb_box.S])
+    return b"".join(torch.as_tensor(p).detach().to("cpu", torch.float64).contiguous().numpy().tobytes() for p in parts)
+
+
+def weights_version(module: torch.nn.Module) -> int:
+    """Changes whenever a parameter or buffer is modified in place (an optimiser step, a load)."""
+    return sum(t._version for t in module.parameters()) + sum(t._version for t in module.buffers())
+
+
+@dataclass
+class CachedView:
+    stack: Tensor
+    """Linear primary images [H, W, C, 3]."""
+    extras: Dict[str, Tensor]
+    """Outputs that do not depend on the light (depth, accumulation, ...)."""
+
+
+class PrimaryImageCache:
+    """LRU cache of a few views' primary images (the viewer renders each view at two resolutions)."""
+
+    def __init__(self, capacity: int = 4) -> None:
+        self.capacity = capacity
+        self._entries: "OrderedDict[Tuple, CachedView]" = OrderedDict()
+        self._lock = threading.Lock()
+        self.hits = 0
+        self.misses = 0
+
+    def get(self, key: Tuple) -> Optional[CachedView]:
+        with self._lock:
+            entry = self._entries.get(key)
+            if entry is None:
+                self.misses += 1
+                return None
+            self._entries.move_to_end(key)
+            self.hits += 1
+            return entry
+
+    def put(self, key: Tuple, entry: CachedView) -> None:
+        with self._lock:
+            self._entries[key] = entry
+            self._entries.move_to_end(key)
+            while len(self._entries) > self.capacity:
+                self._entries.popitem(last=False)
+
+    def clear(self) -> None:
+        with self._lock:
+            self._entries.clear()
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+
+def slider_step(maximum: float, steps: int = 200) -> float:
+    """A round step that divides [0, maximum] into about ``steps`` steps."""
+    raw = maximum / steps
+    magnitude = 10 ** math.floor(math.log10(raw))
+    for factor in (1, 2, 5, 10):
+        if raw <= factor * magnitude:
+            return factor * magnitude
+    return 10 * magnitude  # pragma: no cover
+
+
+def weight_slider_max(relighter: Relighter, intensity_max: float = INTENSITY_RANGE[1]) -> float:
+    """Range of the weight sliders: room for any single primary at full intensity and the same power."""
+    if relighter.white_power > 0:
+        per_primary = relighter.white_power / relighter.primary_power.clip(1e-12)
+        top = float(per_primary.max()) * intensity_max
+    else:
+        top = 1.0
+    top = max(top, float(relighter.white.max()) * intensity_max, 1e-3)
+    step = slider_step(top)
+    return math.ceil(top / step) * step
+
+
+__all__ = [
+    "ComposedLight",
+    "LightChoice",
+    "PrimaryImageCache",
+    "Relighter",
+    "camera_key",
+    "compose_views",
+    "weights_version",
+]

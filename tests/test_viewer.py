@@ -1,0 +1,199 @@
+"""The viewer's relighting panel without a browser: lights, views, and the primary-image cache."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+import torch
+
+from fluonerf_ns.dataparsers.fluonerf_dataparser import COEFFS_KEY
+from fluonerf_ns.models.superposition import compose
+from fluonerf_ns.spectra.lights import display_light
+from fluonerf_ns.viewer.panel import RelightingPanel
+from fluonerf_ns.viewer.relight import (
+    SOURCE_BLACKBODY,
+    SOURCE_LED,
+    SOURCE_MANUAL,
+    SOURCE_WHITE,
+    VIEW_FLUORESCENCE,
+    VIEW_RGB,
+    VIEW_WHITE,
+    VIEW_WHITE_BALANCED,
+    LightChoice,
+    Relighter,
+    camera_key,
+    weight_slider_max,
+)
+from tests.test_model import make_pipeline
+from tests.tiny_dataset import write_tiny_dataset
+
+PRIMARIES = ["C", "M", "Y"]
+
+
+def identity(x):
+    return x
+
+
+@pytest.fixture(scope="module")
+def display_relighter():
+    spectra = np.stack([display_light(p) for p in PRIMARIES])
+    return Relighter(PRIMARIES, spectra, None, [1 / 3] * 3, relight={"warm": [0.1, 0.5, 0.9]})
+
+
+@pytest.fixture(scope="module")
+def pipeline(tmp_path_factory):
+    return make_pipeline(write_tiny_dataset(tmp_path_factory.mktemp("scene")))
+
+
+def viewer_camera(pipeline, index=0):
+    """A camera like the viewer's: no light metadata."""
+    camera = copy.deepcopy(pipeline.datamanager.train_dataset.cameras[index : index + 1])
+    camera.metadata = {}
+    return camera
+
+
+def reflector_rgb(relighter, coeffs):
+    return np.asarray(coeffs) @ relighter.white_reflector
+
+
+def test_led_peak_moves_the_fitted_light_from_blue_to_red(display_relighter):
+    blue = display_relighter.light(LightChoice(source=SOURCE_LED, led_peak_nm=450.0))
+    red = display_relighter.light(LightChoice(source=SOURCE_LED, led_peak_nm=630.0))
+    rgb_blue, rgb_red = reflector_rgb(display_relighter, blue.coeffs), reflector_rgb(display_relighter, red.coeffs)
+    assert rgb_red[0] / rgb_red[2] > 1.5 * rgb_blue[0] / rgb_blue[2]
+    assert blue.fit is not None and blue.target is not None and blue.target.shape == (49,)
+    # a narrow LED is far outside the span of broad display primaries: the panel says so
+    assert blue.notes and "outside the span" in blue.notes[0]
+
+
+def test_same_power_scales_every_light_to_the_white_lights_power(display_relighter):
+    white_power = display_relighter.white_power
+    for choice in [
+        LightChoice(source=SOURCE_LED, led_peak_nm=520.0, led_half_width_nm=30.0),
+        LightChoice(source=SOURCE_BLACKBODY, temperature_k=2700.0),
+        LightChoice(source="CIE D65"),
+        LightChoice(source="Primary M alone"),
+        LightChoice(source="Data set: warm"),
+    ]:
+        light = display_relighter.light(choice)
+        assert light.coeffs @ display_relighter.primary_power == pytest.approx(white_power, rel=1e-9), choice
+        doubled = display_relighter.light(LightChoice(**{**choice.__dict__, "intensity": 2.0}))
+        np.testing.assert_allclose(doubled.coeffs, 2 * light.coeffs, rtol=1e-9)
+    raw = display_relighter.light(LightChoice(source="Primary M alone", same_power=False))
+    np.testing.assert_allclose(raw.coeffs, [0, 1, 0])
+    np.testing.assert_allclose(display_relighter.light(LightChoice()).coeffs, [1 / 3] * 3)
+
+
+def test_hand_set_weights_are_the_light(display_relighter):
+    light = display_relighter.light(LightChoice(source=SOURCE_MANUAL, manual_weights=(0.2, 0.0, 1.5), intensity=3.0))
+    np.testing.assert_allclose(light.coeffs, [0.2, 0.0, 1.5])
+    assert light.fit is None and light.target is None
+
+
+def test_presets_cover_illuminants_leds_relight_lights_and_each_primary(display_relighter):
+    options = display_relighter.source_options()
+    assert options[:4] == [SOURCE_WHITE, SOURCE_LED, SOURCE_BLACKBODY, SOURCE_MANUAL]
+    for expected in ["CIE D65", "CIE A", "CIE FL2", "CIE LED-B3", "LED 405 nm", "Data set: warm", "Primary C alone"]:
+        assert expected in options
+    assert weight_slider_max(display_relighter) >= 4 * display_relighter.light(LightChoice(source="Primary Y alone")).coeffs.max() - 1e-9
+
+
+def test_fluorescence_view_is_zero_for_a_white_reflector_and_not_for_a_fluorescent_surface(display_relighter):
+    relighter = display_relighter
+    reflector = torch.tensor(relighter.white_reflector, dtype=torch.float64)  # [C, 3]
+    spectra = relighter.spectra
+    blue_excitation = spectra[:, :20].sum(axis=1) / spectra.sum(axis=1)  # fraction of power below 500 nm
+    emission = torch.tensor([0.8, 0.3, 0.05], dtype=torch.float64)  # orange, whatever the light
+    grey = 0.5 * reflector / float(reflector.sum(0).max())
+    fluorescent = torch.tensor(blue_excitation)[:, None] * emission[None]
+    stack = torch.stack([grey, fluorescent])  # [2 pixels, C, 3]
+
+    white = relighter.views(stack, relighter.white, identity)
+    torch.testing.assert_close(white[VIEW_FLUORESCENCE], torch.zeros_like(white[VIEW_FLUORESCENCE]))
+    torch.testing.assert_close(white[VIEW_WHITE_BALANCED], white[VIEW_WHITE])
+
+    # primary Y (display red + green) does not excite the blue-absorbing dye: the surface goes dark
+    # while the white balance of the white-light image predicts it bright
+    yellow = relighter.light(LightChoice(source="Primary Y alone"))
+    views = relighter.views(stack, yellow.coeffs, identity)
+    assert float(views[VIEW_FLUORESCENCE][0].abs().max()) < 1e-9  # the reflector follows the white balance
+    assert float(views[VIEW_FLUORESCENCE][1].max()) > 0.3 * float(views[VIEW_WHITE_BALANCED][1].max())
+    relit = torch.einsum("c,pcd->pd", torch.tensor(yellow.coeffs), stack)
+    torch.testing.assert_close(views[VIEW_RGB], relit)
+
+
+def test_models_without_primary_spectra_get_weights_and_coefficient_presets_only():
+    relighter = Relighter(PRIMARIES, None, None, [1.0, 1.0, 1.0], relight={"dim": [0.1, 0.1, 0.1]})
+    options = relighter.source_options()
+    assert SOURCE_LED not in options and SOURCE_BLACKBODY not in options
+    assert not any(o.startswith("CIE") or o.startswith("LED ") for o in options)
+    assert {"Primary C alone", "Data set: dim", SOURCE_MANUAL, SOURCE_WHITE} <= set(options)
+    with pytest.raises(ValueError, match="primary spectra"):
+        relighter.light(LightChoice(source=SOURCE_LED))
+    np.testing.assert_allclose(relighter.light(LightChoice(source="Primary Y alone")).coeffs, [0, 0, 3.0])
+    # grey world: a view whose primaries are grey under each primary shows no fluorescence
+    stack = torch.rand(5, 4, 1, 1).expand(5, 4, 3, 3).contiguous()
+    views = relighter.views(stack, [0.0, 2.0, 1.0], identity)
+    torch.testing.assert_close(views[VIEW_FLUORESCENCE], torch.zeros(5, 4, 3), atol=1e-6, rtol=0)
+
+
+def test_a_light_change_recomposes_the_cached_primaries_without_querying_the_field(pipeline, monkeypatch):
+    model = pipeline.model.eval()
+    panel = model.relighting_panel
+    assert isinstance(panel, RelightingPanel)
+    camera = viewer_camera(pipeline)
+    assert not panel.takes(camera)  # no viewer: the model renders as before
+    panel.attach(model)
+    assert panel.takes(camera)
+    field_calls = []
+    original = model.field_outputs_for_camera
+
+    def counting(*args, **kwargs):
+        field_calls.append(1)
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(model, "field_outputs_for_camera", counting)
+    first = model.get_outputs_for_camera(camera)
+    assert len(field_calls) == 1 and panel.last_frame["kind"] == "full render"
+    assert list(first)[:4] == [VIEW_RGB, VIEW_FLUORESCENCE, VIEW_WHITE, VIEW_WHITE_BALANCED]
+    assert {"primary_C", "primary_M", "primary_Y", "depth", "accumulation", "rgb_linear"} <= set(first)
+
+    light = panel.set_choice(source=SOURCE_LED, led_peak_nm=620.0)
+    relit = model.get_outputs_for_camera(camera)
+    assert len(field_calls) == 1 and panel.last_frame["kind"] == "recomposed"
+    torch.testing.assert_close(relit["depth"], first["depth"])
+    # what the panel shows is the model's superposition under the light's coefficients
+    with_light = copy.deepcopy(camera)
+    with_light.metadata = {COEFFS_KEY: torch.tensor([light.coeffs], dtype=torch.float32)}
+    reference = model.get_outputs_for_camera(with_light)  # a camera with a light bypasses the panel
+    assert len(field_calls) == 2
+    torch.testing.assert_close(relit["rgb_linear"], reference["rgb_linear"].clamp(0, 1), rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(relit["rgb"], reference["rgb"], rtol=1e-5, atol=1e-6)
+    stack = model.render_primary_images(camera)  # [C, H, W, 3]
+    assert len(field_calls) == 3
+    expected = compose(stack.permute(1, 2, 0, 3), torch.tensor(light.coeffs, dtype=torch.float32))
+    torch.testing.assert_close(relit["rgb_linear"], expected.clamp(0, 1), rtol=1e-5, atol=1e-6)
+
+    # another view, or new weights, is a new field evaluation
+    model.get_outputs_for_camera(viewer_camera(pipeline, 1))
+    assert len(field_calls) == 4
+    with torch.no_grad():
+        next(model.field.parameters()).add_(0.0)
+    model.get_outputs_for_camera(camera)
+    assert len(field_calls) == 5
+    model.relighting_panel = RelightingPanel()  # leave the shared pipeline as it was
+
+
+def test_camera_key_sees_pose_intrinsics_and_size(pipeline):
+    camera = viewer_camera(pipeline)
+    key = camera_key(camera)
+    moved = copy.deepcopy(camera)
+    moved.camera_to_worlds[..., 0, 3] += 1e-4
+    zoomed = copy.deepcopy(camera)
+    zoomed.fx[...] *= 1.01
+    resized = copy.deepcopy(camera)
+    resized.rescale_output_resolution(2.0)
+    assert len({key, camera_key(moved), camera_key(zoomed), camera_key(resized)}) == 4
+    assert camera_key(copy.deepcopy(camera)) == key
