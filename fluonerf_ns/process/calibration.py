@@ -1,0 +1,517 @@
+"""Light coefficients of a display capture (C = 3) from a purely reflective patch (the paper's eq. 3).
+
+Three reference images are taken from one viewpoint, one under each primary. The user marks a
+patch of a purely reflective (non-fluorescent), matte surface on them. For every frame,
+
+    min_{a >= 0} || p - sum_i a_i r_i ||²
+
+where p is the patch's mean colour in the frame and r_i its mean colour in reference i, solved by
+non-negative least squares (``scipy.optimize.nnls``).
+
+Which pixels are "the patch" in a frame taken from another viewpoint: the patch is transferred
+geometrically. Its surface is taken as a plane, fitted to the SfM points observed inside (or, on a
+texture-less patch, around) the patch on the reference view; every patch pixel of the reference
+is cast onto that plane and projected into the frame, where the image is sampled (bilinearly).
+So the frame's mean is taken over the same surface points, with the same weights, as the
+references' mean, and pixels clipped in either are left out of both.
+
+Assumptions (documented in docs/real_captures.md): the patch is Lambertian and purely reflective,
+so its colour under a light does not depend on the viewpoint; the patch is flat (or given per frame
+with ``frame masks``); the lights keep their spatial distribution, so only their colour and
+intensity change. Any per-frame scale (exposure time, gain, a display brightness change) is
+absorbed in the frame's coefficients, which is what training needs. Non-Lambertian shading
+(a glossy patch, a camera or person shadowing it) would also be absorbed, wrongly; the per-pixel
+consistency of the fit is reported to catch occlusions and misplaced patches.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Dict, List, Optional, Sequence, Tuple
+
+import cv2
+import numpy as np
+from scipy.optimize import nnls
+
+from fluonerf_ns.process.errors import ProcessError
+
+
+# ---------------------------------------------------------------------------------------------
+# the patch
+
+NO_PATCH_MESSAGE = (
+    "no patch given: mark a purely reflective (non-fluorescent, matte) surface seen in the reference images "
+    "with --patch-box X0 Y0 X1 Y1 (pixels of the reference images) or --patch-mask FILE (non-zero = patch), "
+    "or give per-frame masks with --frame-patch-masks DIR"
+)
+
+
+def patch_mask(
+    width: int,
+    height: int,
+    box: Optional[Sequence[int]] = None,
+    mask_file: Optional[Path] = None,
+) -> np.ndarray:
+    """Boolean [H, W] patch mask from a box (x0, y0, x1, y1; pixels, x right, y down, end exclusive) or a mask file."""
+    if box is None and mask_file is None:
+        raise ProcessError(NO_PATCH_MESSAGE)
+    if box is not None and mask_file is not None:
+        raise ProcessError("give either --patch-box or --patch-mask, not both")
+    if box is not None:
+        if len(box) != 4:
+            raise ProcessError(f"--patch-box needs 4 numbers X0 Y0 X1 Y1, got {list(box)}")
+        x0, y0, x1, y1 = (int(round(v)) for v in box)
+        if not (0 <= x0 < x1 <= width and 0 <= y0 < y1 <= height):
+            raise ProcessError(
+                f"--patch-box {x0} {y0} {x1} {y1} is empty or outside the {width}×{height} reference images "
+                "(need 0 <= X0 < X1 <= width, 0 <= Y0 < Y1 <= height)"
+            )
+        mask = np.zeros((height, width), bool)
+        mask[y0:y1, x0:x1] = True
+        return mask
+    image = cv2.imread(str(mask_file), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise ProcessError(f"{mask_file}: patch mask not found or not readable")
+    if image.ndim == 3:
+        image = image.max(axis=2)
+    if image.shape[:2] != (height, width):
+        raise ProcessError(f"{mask_file}: patch mask is {image.shape[1]}×{image.shape[0]}, the reference images are {width}×{height}")
+    mask = image > 0
+    if not mask.any():
+        raise ProcessError(f"{mask_file}: patch mask is empty")
+    return mask
+
+
+@dataclass
+class PatchStats:
+    """What a frame (or reference) shows of the patch."""
+
+    num_pixels: int
+    """Patch pixels that fell inside the image."""
+    visible_fraction: float
+    """Of the reference's patch pixels, the fraction inside this image (1 for references and frame masks)."""
+    saturated_fraction: float
+    """Of those inside, the fraction clipped (any channel at the saturation level)."""
+    level: float
+    """Brightest channel of the patch's mean colour (full scale 1)."""
+    mean: List[float]
+
+
+def stats_of(values: np.ndarray, saturated: np.ndarray, total: int) -> PatchStats:
+    """Stats of sampled patch pixels ``values`` [n, 3] with a clipped flag [n]; ``total``: the patch's full pixel count."""
+    n = len(values)
+    good = values[~saturated] if n else values
+    mean = good.mean(axis=0) if len(good) else np.zeros(values.shape[-1] if values.ndim == 2 else 3)
+    return PatchStats(
+        num_pixels=int(n),
+        visible_fraction=float(n / max(total, 1)),
+        saturated_fraction=float(saturated.mean()) if n else 0.0,
+        level=float(np.max(mean)) if len(good) else 0.0,
+        mean=[float(v) for v in mean],
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# geometric transfer of the patch
+
+
+def _distort_normalised(xy: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """OpenCV's distortion (k1, k2, p1, p2[, k3[, k4, k5, k6]]) of normalised coordinates [n, 2]."""
+    d = np.zeros(8)
+    d[: len(dist)] = dist
+    k1, k2, p1, p2, k3, k4, k5, k6 = d
+    x, y = xy[:, 0], xy[:, 1]
+    r2 = x * x + y * y
+    radial = (1 + k1 * r2 + k2 * r2**2 + k3 * r2**3) / (1 + k4 * r2 + k5 * r2**2 + k6 * r2**3)
+    dx = 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+    dy = p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    return np.stack([x * radial + dx, y * radial + dy], axis=1)
+
+
+def _undistort(xy: np.ndarray, K: np.ndarray, dist: np.ndarray, iterations: int = 100) -> np.ndarray:
+    """Normalised camera coordinates [n, 2] of COLMAP pixel coordinates (pixel centres at +0.5).
+
+    Inverts OpenCV's distortion by fixed-point iteration (as COLMAP does), then checks the result.
+    """
+    distorted = (np.asarray(xy, np.float64).reshape(-1, 2) - K[:2, 2]) / np.array([K[0, 0], K[1, 1]])
+    if np.allclose(dist, 0):
+        return distorted
+    undistorted = distorted.copy()
+    for _ in range(iterations):
+        error = _distort_normalised(undistorted, dist) - distorted
+        undistorted -= error
+        if np.max(np.abs(error)) < 1e-12:
+            break
+    residual = np.max(np.abs(_distort_normalised(undistorted, dist) - distorted)) * K[0, 0]
+    if not np.isfinite(residual) or residual > 1e-3:
+        raise ProcessError(f"patch: cannot undistort its pixels (the estimated distortion is too strong: residual {residual:.3g} px)")
+    return undistorted
+
+
+def project(points_world: np.ndarray, cam_from_world: np.ndarray, K: np.ndarray, dist: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """COLMAP pixel coordinates [n, 2] of world points, and whether each is in front of the camera."""
+    camera = points_world @ cam_from_world[:3, :3].T + cam_from_world[:3, 3]
+    in_front = camera[:, 2] > 1e-9
+    safe = np.where(in_front[:, None], camera, np.array([0.0, 0.0, 1.0]))
+    pixels, _ = cv2.projectPoints(safe.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K, dist)
+    return pixels.reshape(-1, 2), in_front
+
+
+@dataclass
+class PatchPlane:
+    """The patch's plane n·X = d in SfM world coordinates, and how it was found."""
+
+    normal: np.ndarray
+    offset: float
+    num_points: int
+    num_inliers: int
+    dilation_px: int
+    rms_distance: float
+
+
+def fit_patch_plane(
+    mask: np.ndarray,
+    observed_xy: np.ndarray,
+    observed_xyz: np.ndarray,
+    camera_centre: np.ndarray,
+    min_points: int = 30,
+    max_dilation_fraction: float = 0.25,
+    seed: int = 0,
+) -> PatchPlane:
+    """Fit the patch's plane to the SfM points seen inside the patch on the reference view.
+
+    A texture-less patch (a grey card) has no features: the mask is then dilated step by step,
+    up to ``max_dilation_fraction`` of the image's larger side, taking the surface around the
+    patch as its plane. RANSAC keeps the dominant plane.
+    """
+    height, width = mask.shape
+    limit = int(max_dilation_fraction * max(width, height))
+    observed_xy = np.asarray(observed_xy, float).reshape(-1, 2)
+    observed_xyz = np.asarray(observed_xyz, float).reshape(-1, 3)
+    cols = np.clip(np.floor(observed_xy[:, 0]).astype(int), 0, width - 1)
+    rows = np.clip(np.floor(observed_xy[:, 1]).astype(int), 0, height - 1)
+    inside_image = (observed_xy[:, 0] >= 0) & (observed_xy[:, 0] < width) & (observed_xy[:, 1] >= 0) & (observed_xy[:, 1] < height)
+    dilation = 0
+    grown = mask.astype(np.uint8)
+    while True:
+        selected = inside_image & grown[rows, cols].astype(bool)
+        if selected.sum() >= min_points or dilation >= limit:
+            break
+        step = max(2, limit // 12)
+        dilation = min(limit, dilation + step)
+        grown = cv2.dilate(mask.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * dilation + 1, 2 * dilation + 1)))
+    points = observed_xyz[selected]
+    if len(points) < max(3, min_points):
+        raise ProcessError(
+            f"patch: only {len(points)} structure-from-motion points lie on or within {dilation} px of the patch in the "
+            f"reference view (need {min_points}) to place it in 3D; pick a patch on a textured flat surface, or lying on "
+            "one, or give per-frame masks with --frame-patch-masks DIR"
+        )
+    rng = np.random.default_rng(seed)
+    scale = float(np.median(np.linalg.norm(points - camera_centre, axis=1)))
+    threshold = 0.003 * scale
+    best_inliers = None
+    for _ in range(300):
+        sample = points[rng.choice(len(points), 3, replace=False)]
+        normal = np.cross(sample[1] - sample[0], sample[2] - sample[0])
+        norm = np.linalg.norm(normal)
+        if norm < 1e-12:
+            continue
+        normal /= norm
+        distance = np.abs(points @ normal - normal @ sample[0])
+        inliers = distance < threshold
+        if best_inliers is None or inliers.sum() > best_inliers.sum():
+            best_inliers = inliers
+    if best_inliers is None or best_inliers.sum() < 3:
+        raise ProcessError("patch: the structure-from-motion points at the patch are collinear; no plane fits them")
+    inlier_points = points[best_inliers]
+    centroid = inlier_points.mean(axis=0)
+    _, _, vt = np.linalg.svd(inlier_points - centroid)
+    normal = vt[-1]
+    offset = float(normal @ centroid)
+    rms = float(np.sqrt(np.mean((inlier_points @ normal - offset) ** 2)))
+    return PatchPlane(normal, offset, int(len(points)), int(best_inliers.sum()), int(dilation), rms)
+
+
+class PatchTransfer:
+    """Where the reference view's patch pixels are in another view (through the patch's plane)."""
+
+    def __init__(
+        self,
+        mask: np.ndarray,
+        reference_cam_from_world: np.ndarray,
+        K: np.ndarray,
+        dist: np.ndarray,
+        plane: PatchPlane,
+    ):
+        self.mask = mask
+        self.K, self.dist = K, dist
+        rows, cols = np.nonzero(mask)
+        self.rows, self.cols = rows, cols
+        pixels = np.stack([cols + 0.5, rows + 0.5], axis=1)  # COLMAP convention: pixel centres at +0.5
+        normalised = _undistort(pixels, K, dist)
+        rays_camera = np.concatenate([normalised, np.ones((len(normalised), 1))], axis=1)
+        rotation = reference_cam_from_world[:3, :3]
+        centre = -rotation.T @ reference_cam_from_world[:3, 3]
+        rays_world = rays_camera @ rotation  # R^T d for each row
+        denominator = rays_world @ plane.normal
+        if np.any(np.abs(denominator) < 1e-9):
+            raise ProcessError("patch: the reference view sees the patch's plane edge-on")
+        depth = (plane.offset - plane.normal @ centre) / denominator
+        if np.any(depth <= 0):
+            raise ProcessError("patch: its fitted plane lies behind the reference camera; check the patch")
+        self.points_world = centre + depth[:, None] * rays_world
+
+    def locate(self, cam_from_world: np.ndarray, width: int, height: int) -> Tuple[np.ndarray, np.ndarray]:
+        """Array coordinates (x, y; pixel centres at integers) of the patch pixels in a view, and which are inside it."""
+        pixels, in_front = project(self.points_world, cam_from_world, self.K, self.dist)
+        xy = pixels - 0.5
+        inside = in_front & (xy[:, 0] >= 0) & (xy[:, 0] <= width - 1) & (xy[:, 1] >= 0) & (xy[:, 1] <= height - 1)
+        return xy, inside
+
+
+def sample_bilinear(image: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """Bilinear samples of ``image`` [H, W, ...] at array coordinates xy [n, 2]."""
+    map_x = np.ascontiguousarray(xy[:, 0], np.float32).reshape(-1, 1)
+    map_y = np.ascontiguousarray(xy[:, 1], np.float32).reshape(-1, 1)
+    sampled = cv2.remap(np.ascontiguousarray(image, np.float32), map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return sampled.reshape(len(xy), *image.shape[2:])
+
+
+# ---------------------------------------------------------------------------------------------
+# the fit
+
+
+@dataclass
+class CalibrationLimits:
+    """When a frame's patch is not good enough to calibrate its light."""
+
+    max_saturated_fraction: float = 0.01
+    """Exclude a frame when more than this fraction of its patch pixels is clipped."""
+    min_level: float = 0.01
+    """Exclude a frame when the brightest channel of its patch's mean is below this (full scale 1)."""
+    min_visible_fraction: float = 0.5
+    """Exclude a frame when less than this fraction of the patch falls inside it."""
+    max_residual: float = 0.05
+    """Exclude a frame whose patch colour is not a non-negative combination of the references' within this relative residual."""
+    warn_inconsistency: float = 0.25
+    """Warn when the per-pixel fit of the patch (references combined with the frame's coefficients) is off by more than this (RMS, relative): occlusion, a misplaced patch or a non-reflective one."""
+
+
+@dataclass
+class FrameLight:
+    """The calibrated light of one frame."""
+
+    name: str
+    coefficients: Optional[List[float]]
+    residual: Optional[float]
+    """||p - R a|| / ||p|| of the mean-colour fit (eq. 3)."""
+    inconsistency: Optional[float]
+    """Per-pixel RMS of (frame patch - Σ a_i reference patch_i), relative to the frame patch's RMS (geometric transfer only)."""
+    stats: Optional[PatchStats]
+    excluded: Optional[str] = None
+    """Why the frame is left out of the data set (None: kept)."""
+    warnings: List[str] = field(default_factory=list)
+
+    def to_json(self) -> dict:
+        data = asdict(self)
+        return data
+
+
+def solve_coefficients(reference_means: np.ndarray, frame_mean: np.ndarray) -> Tuple[np.ndarray, float]:
+    """Non-negative a minimising ||frame_mean - Σ a_i reference_means[i]|| and the relative residual."""
+    design = np.asarray(reference_means, float).T  # [3, C]
+    target = np.asarray(frame_mean, float)
+    coefficients, residual = nnls(design, target)
+    return coefficients, float(residual / max(np.linalg.norm(target), 1e-30))
+
+
+@dataclass
+class ReferencePatch:
+    """The patch in the reference images: per-pixel values [C, n, 3] and clipped flags [C, n]."""
+
+    names: List[str]
+    values: np.ndarray
+    saturated: np.ndarray
+    stats: List[PatchStats]
+
+
+def reference_patch(
+    references: Sequence[Tuple[str, np.ndarray, np.ndarray]],
+    mask: np.ndarray,
+    limits: CalibrationLimits,
+) -> ReferencePatch:
+    """Read the patch from the reference images (name, linear image, valid mask); fail if any is clipped or dark."""
+    values, saturated, stats = [], [], []
+    total = int(mask.sum())
+    for name, image, valid in references:
+        if image.shape[:2] != mask.shape:
+            raise ProcessError(f"reference {name}: image is {image.shape[1]}×{image.shape[0]}, the patch mask {mask.shape[1]}×{mask.shape[0]}")
+        v = image[mask].astype(np.float64)
+        s = ~valid[mask]
+        st = stats_of(v, s, total)
+        if st.saturated_fraction > limits.max_saturated_fraction:
+            raise ProcessError(
+                f"reference {name}: {st.saturated_fraction:.1%} of the patch is saturated (max "
+                f"{limits.max_saturated_fraction:.1%}); retake the reference darker or choose a darker patch"
+            )
+        if st.level < limits.min_level:
+            raise ProcessError(
+                f"reference {name}: the patch is too dark (brightest channel of its mean {st.level:.4f} of full scale, "
+                f"min {limits.min_level}); retake the reference brighter or choose a brighter patch"
+            )
+        values.append(v)
+        saturated.append(s)
+        stats.append(st)
+    return ReferencePatch([r[0] for r in references], np.stack(values), np.stack(saturated), stats)
+
+
+def calibrate_samples(
+    name: str,
+    reference: ReferencePatch,
+    frame_values: np.ndarray,
+    frame_saturated: np.ndarray,
+    inside: np.ndarray,
+    limits: CalibrationLimits,
+    per_pixel: bool = True,
+) -> FrameLight:
+    """Calibrate one frame from its patch samples aligned with the reference's patch pixels.
+
+    ``frame_values`` [n, 3], ``frame_saturated`` [n] and ``inside`` [n] are per reference patch
+    pixel (``inside``: the pixel falls inside the frame).
+    """
+    total = len(inside)
+    stats = stats_of(frame_values[inside], frame_saturated[inside], total)
+    light = FrameLight(name, None, None, None, stats)
+    if stats.visible_fraction < limits.min_visible_fraction:
+        light.excluded = (
+            f"only {stats.visible_fraction:.0%} of the patch is inside the frame (min {limits.min_visible_fraction:.0%})"
+        )
+        return light
+    if stats.saturated_fraction > limits.max_saturated_fraction:
+        light.excluded = (
+            f"patch saturated: {stats.saturated_fraction:.1%} of its pixels are clipped (max {limits.max_saturated_fraction:.1%}); "
+            "the light is too bright for this exposure"
+        )
+        return light
+    if stats.level < limits.min_level:
+        light.excluded = (
+            f"patch too dark: the brightest channel of its mean is {stats.level:.4f} of full scale (min {limits.min_level}); "
+            "the light is too dim for this exposure"
+        )
+        return light
+    use = inside & ~frame_saturated & ~np.any(reference.saturated, axis=0)
+    if use.sum() == 0:
+        light.excluded = "no patch pixel is unclipped in both the frame and all references"
+        return light
+    frame_mean = frame_values[use].mean(axis=0)
+    reference_means = reference.values[:, use].mean(axis=1)  # [C, 3]
+    coefficients, residual = solve_coefficients(reference_means, frame_mean)
+    light.coefficients = [float(c) for c in coefficients]
+    light.residual = residual
+    if per_pixel:
+        predicted = np.einsum("c,cnk->nk", coefficients, reference.values[:, use])
+        actual = frame_values[use]
+        light.inconsistency = float(np.sqrt(np.mean((actual - predicted) ** 2)) / max(np.sqrt(np.mean(actual**2)), 1e-30))
+        if light.inconsistency > limits.warn_inconsistency:
+            light.warnings.append(
+                f"the patch's pixels do not follow the fit ({light.inconsistency:.0%} RMS): occluded, misplaced or not purely reflective?"
+            )
+    if residual > limits.max_residual:
+        light.excluded = (
+            f"the patch colour is not a non-negative combination of the references' (residual {residual:.1%}, max "
+            f"{limits.max_residual:.1%}): is the patch purely reflective, and was the frame lit by the display only?"
+        )
+    return light
+
+
+def calibrate_with_transfer(
+    name: str,
+    image: np.ndarray,
+    valid: np.ndarray,
+    cam_from_world: np.ndarray,
+    transfer: PatchTransfer,
+    reference: ReferencePatch,
+    limits: CalibrationLimits,
+) -> FrameLight:
+    """Calibrate a frame whose pose is known, sampling it where the reference's patch pixels land."""
+    height, width = image.shape[:2]
+    xy, inside = transfer.locate(cam_from_world, width, height)
+    values = sample_bilinear(image, xy).astype(np.float64)
+    clipped = sample_bilinear((~valid).astype(np.float32), xy) > 0
+    return calibrate_samples(name, reference, values, clipped, inside, limits)
+
+
+def calibrate_with_mask(
+    name: str,
+    image: np.ndarray,
+    valid: np.ndarray,
+    mask: np.ndarray,
+    reference: ReferencePatch,
+    limits: CalibrationLimits,
+) -> FrameLight:
+    """Calibrate a frame from its own patch mask (no geometry): its mean against the references' means."""
+    if mask.shape != image.shape[:2]:
+        raise ProcessError(f"{name}: patch mask is {mask.shape[1]}×{mask.shape[0]}, the image {image.shape[1]}×{image.shape[0]}")
+    values = image[mask].astype(np.float64)
+    saturated = ~valid[mask]
+    stats = stats_of(values, saturated, len(values))
+    light = FrameLight(name, None, None, None, stats)
+    if len(values) == 0:
+        light.excluded = "its patch mask is empty"
+        return light
+    if stats.saturated_fraction > limits.max_saturated_fraction:
+        light.excluded = (
+            f"patch saturated: {stats.saturated_fraction:.1%} of its pixels are clipped (max {limits.max_saturated_fraction:.1%}); "
+            "the light is too bright for this exposure"
+        )
+        return light
+    if stats.level < limits.min_level:
+        light.excluded = (
+            f"patch too dark: the brightest channel of its mean is {stats.level:.4f} of full scale (min {limits.min_level}); "
+            "the light is too dim for this exposure"
+        )
+        return light
+    reference_means = np.stack(
+        [reference.values[i][~reference.saturated[i]].mean(axis=0) for i in range(len(reference.names))]
+    )
+    coefficients, residual = solve_coefficients(reference_means, values[~saturated].mean(axis=0))
+    light.coefficients = [float(c) for c in coefficients]
+    light.residual = residual
+    if residual > limits.max_residual:
+        light.excluded = (
+            f"the patch colour is not a non-negative combination of the references' (residual {residual:.1%}, max "
+            f"{limits.max_residual:.1%}): is the patch purely reflective, and was the frame lit by the display only?"
+        )
+    return light
+
+
+def load_frame_mask(directory: Path, image_name: str, shape: Tuple[int, int]) -> Optional[np.ndarray]:
+    """The per-frame patch mask ``<directory>/<stem>.png`` (any image format), or None."""
+    stem = Path(image_name).stem
+    for suffix in (".png", ".tif", ".tiff", ".jpg", ".bmp"):
+        path = Path(directory) / f"{stem}{suffix}"
+        if path.is_file():
+            image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+            if image is None:
+                raise ProcessError(f"{path}: patch mask not readable")
+            if image.ndim == 3:
+                image = image.max(axis=2)
+            if image.shape[:2] != tuple(shape):
+                raise ProcessError(f"{path}: patch mask is {image.shape[1]}×{image.shape[0]}, the image {shape[1]}×{shape[0]}")
+            return image > 0
+    return None
+
+
+def summarise(lights: Dict[str, FrameLight]) -> Dict[str, object]:
+    kept = [l for l in lights.values() if l.excluded is None]
+    residuals = [l.residual for l in kept if l.residual is not None]
+    inconsistencies = [l.inconsistency for l in kept if l.inconsistency is not None]
+    return {
+        "frames": len(lights),
+        "kept": len(kept),
+        "excluded": {n: l.excluded for n, l in lights.items() if l.excluded is not None},
+        "residual": {"mean": float(np.mean(residuals)), "max": float(np.max(residuals))} if residuals else None,
+        "inconsistency": {"mean": float(np.mean(inconsistencies)), "max": float(np.max(inconsistencies))} if inconsistencies else None,
+    }

@@ -1,0 +1,806 @@
+"""The whole ``fluonerf-process`` run: images → poses → per-frame lights → transforms.json and a report.
+
+Output folder::
+
+    <out>/transforms.json        the fluonerf data set (frames point back to the original images)
+    <out>/process_report.json    registration, per-frame light fits, exclusions, checks, timings
+    <out>/spectra/primaries.csv  the primaries' spectra (when measured spectra are given)
+    <out>/lights/<name>.csv      target lights (relighting), resampled onto the project grid
+    <out>/images/<stem>.png      16-bit linear PNGs converted from camera RAW files (RAW input only)
+    <out>/colmap/                the grey copies SfM ran on, its database and sparse model
+    <out>/sparse_pc.ply          the SfM points in the data set's world (for splatfacto-style seeding)
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import json
+import math
+import os
+import shutil
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Dict, List, Literal, Optional, Sequence, Tuple
+
+import numpy as np
+import PIL.Image  # noqa: F401  (before pycolmap: see sfm.py)
+
+from fluonerf_ns.data.image_io import write_linear_png16
+from fluonerf_ns.process import calibration as cal
+from fluonerf_ns.process.errors import ProcessError
+from fluonerf_ns.process.images import (
+    EncodingReport,
+    find_images,
+    is_raw,
+    read_capture,
+    read_encoded,
+    resolve_encoding,
+    sfm_grey,
+    superposition_check,
+)
+from fluonerf_ns.process.lightstage import SyncTable, read_spectrometer_csv, read_sync_csv
+from fluonerf_ns.process.poses import APPLIED_TRANSFORM, colmap_to_nerfstudio, colmap_world_to_nerfstudio, nerfstudio_to_colmap
+from fluonerf_ns.spectra.lights import write_spectra_csv
+
+REFERENCE_GREY_NAME = "reference_sum.png"
+
+
+def log(message: str) -> None:
+    print(message, flush=True)
+
+
+# ---------------------------------------------------------------------------------------------
+# configuration
+
+
+@dataclass(kw_only=True)
+class SfMConfig:
+    """Structure-from-motion settings (pycolmap)."""
+
+    matcher: Literal["auto", "exhaustive", "sequential"] = "auto"
+    """'auto': exhaustive up to 150 images, else sequential (capture order)."""
+    camera_model: Literal["OPENCV", "PINHOLE", "SIMPLE_RADIAL", "RADIAL", "SIMPLE_PINHOLE"] = "OPENCV"
+    """COLMAP camera model shared by all images."""
+    focal_length_px: Optional[float] = None
+    """Initial focal length in pixels (default: 1.2 × the larger side), refined by bundle adjustment."""
+    max_num_features: int = 8192
+    """SIFT features per image."""
+    relaxed: bool = False
+    """Lower inlier thresholds (strongly saturated textures, few features)."""
+    num_threads: int = -1
+    """Threads (-1: all)."""
+    seed: int = 0
+    """Mapper random seed."""
+
+    def options(self):
+        from fluonerf_ns.process.sfm import SfMOptions
+
+        return SfMOptions(
+            matcher=self.matcher,
+            camera_model=self.camera_model,
+            focal_length_px=self.focal_length_px,
+            max_num_features=self.max_num_features,
+            relaxed=self.relaxed,
+            num_threads=self.num_threads,
+            seed=self.seed,
+        )
+
+
+@dataclass(kw_only=True)
+class CaptureConfig:
+    """Settings shared by display and light-stage captures."""
+
+    images: Path
+    """Folder of the captured images (16-bit PNG, TIFF, 8-bit PNG/JPEG, or camera RAW)."""
+    output_dir: Path
+    """Where the data set is written (transforms.json points back to the images)."""
+    include: Tuple[str, ...] = ("*",)
+    """Glob patterns of image file names to use."""
+    exclude: Tuple[str, ...] = ()
+    """Glob patterns of image file names to skip."""
+    test_frames: Tuple[str, ...] = ()
+    """Glob patterns of the file names of held-out test frames (novel views/lights); default: every --holdout-every-th frame."""
+    val_frames: Tuple[str, ...] = ()
+    """Glob patterns of validation frames (default: the test frames)."""
+    holdout_every: int = 8
+    """Without --test-frames, every n-th frame is a test frame (0: none, all frames train)."""
+    encoding: Literal["auto", "linear", "srgb"] = "auto"
+    """How pixel values are encoded: 'auto' = sRGB for 8-bit files, linear for 16-bit, TIFF, EXR and RAW."""
+    saturation_level: float = 0.999
+    """Pixels with any channel at or above this fraction of full scale are clipped (masked in training)."""
+    warn_saturated_fraction: float = 0.05
+    """Warn about frames with more clipped pixels than this."""
+    poses: Optional[Path] = None
+    """Take intrinsics and poses from this nerfstudio transforms.json (matched by file name) instead of running SfM."""
+    sfm: SfMConfig = field(default_factory=SfMConfig)
+    min_registered_fraction: float = 0.75
+    """Fail unless SfM registers at least this fraction of the frames."""
+    min_registered: int = 3
+    """... and at least this many."""
+    primary_spectra: Optional[Path] = None
+    """Spectrometer CSV with one column per primary (named as the primaries)."""
+    target_spectra: Tuple[Path, ...] = ()
+    """Spectrometer CSV(s) of lights to relight under (become relight_lights)."""
+    spectrum_smoothing_nm: float = 0.0
+    """Average spectrometer readings over this window (nm) before resampling onto the grid (noisy spectra)."""
+    linearity_parts: Tuple[Path, ...] = ()
+    """Superposition check: images from one viewpoint under single lights ..."""
+    linearity_total: Optional[Path] = None
+    """... and the image under all of them at once."""
+    max_superposition_error: float = 0.05
+    """Fail when the superposition check's error under the chosen encoding exceeds this."""
+    overwrite: bool = False
+    """Replace the output folder's data set files."""
+
+
+@dataclass(kw_only=True)
+class DisplayConfig(CaptureConfig):
+    """A capture lit by a colour display (C = 3): per-frame lights calibrated on a reflective patch."""
+
+    references: Tuple[Path, ...] = ()
+    """Reference images from one viewpoint, one under each primary, in the order of --primaries."""
+    primaries: Tuple[str, ...] = ("C", "M", "Y")
+    """Names of the display's primaries (the paper: C, M, Y)."""
+    patch_box: Optional[Tuple[int, int, int, int]] = None
+    """Patch of a purely reflective matte surface on the reference images: X0 Y0 X1 Y1 in pixels (x right, y down, end exclusive)."""
+    patch_mask: Optional[Path] = None
+    """The patch as a mask image of the references' size (non-zero = patch)."""
+    frame_patch_masks: Optional[Path] = None
+    """Folder of per-frame patch masks <stem>.png (no geometric transfer; the patch mask then selects the references' patch)."""
+    reference_white: Optional[Path] = None
+    """Image from the reference viewpoint under all primaries at once: checks linearity by superposition."""
+    include_references: bool = False
+    """Also train on the reference images (lights: one primary each)."""
+    limits: cal.CalibrationLimits = field(default_factory=cal.CalibrationLimits)
+
+
+@dataclass(kw_only=True)
+class LightStageConfig(CaptureConfig):
+    """A capture lit by a multi-spectral light stage (C > 3): LED intensities from the sync file."""
+
+    sync: Path
+    """CSV 'frame,led,intensity': the intensity of every LED that is on in each frame."""
+    primaries: Tuple[str, ...] = ()
+    """LED names, in order (default: the columns of --primary-spectra)."""
+    intensity_scale: float = 1.0
+    """Factor from sync intensities to coefficients (the primaries' spectra are at coefficient 1)."""
+    allow_unsynced: bool = False
+    """Leave out images with no row in the sync file (default: fail)."""
+
+
+# ---------------------------------------------------------------------------------------------
+# the run
+
+
+@dataclass
+class Frame:
+    name: str
+    """File name in the images folder."""
+    source: Path
+    data_path: Path
+    """The file the data set points to (the converted PNG for RAW input)."""
+    grey_name: str
+    saturated_fraction: float = 0.0
+    width: int = 0
+    height: int = 0
+    reference: Optional[str] = None
+    """Primary name when this is a reference image."""
+    c2w: Optional[np.ndarray] = None
+    light: object = None
+    light_name: Optional[str] = None
+    excluded: Optional[str] = None
+
+
+class Processor:
+    """One run; ``run()`` returns the report."""
+
+    def __init__(self, config: CaptureConfig):
+        self.config = config
+        self.out = Path(config.output_dir).resolve()
+        self.report: Dict[str, object] = {"warnings": [], "excluded": {}, "timings_s": {}}
+        self.frames: List[Frame] = []
+        self.references: List[Frame] = []
+        self.encoding: Optional[EncodingReport] = None
+        self.camera_json: Dict[str, object] = {}
+        self.sfm = None
+        self.primary_spectra: Optional[np.ndarray] = None
+        self.relight: Dict[str, object] = {}
+        self.targets: Dict[str, np.ndarray] = {}
+
+    # -- helpers
+    def warn(self, message: str) -> None:
+        self.report["warnings"].append(message)
+        log(f"warning: {message}")
+
+    def exclude(self, frame: Frame, reason: str) -> None:
+        frame.excluded = reason
+        self.report["excluded"][frame.name] = reason
+        log(f"excluded {frame.name}: {reason}")
+
+    @property
+    def primaries(self) -> List[str]:
+        raise NotImplementedError
+
+    def read(self, frame: Frame) -> Tuple[np.ndarray, np.ndarray]:
+        return read_capture(frame.data_path, "linear" if frame.data_path != frame.source else self.encoding.encoding, self.config.saturation_level)
+
+    # -- steps
+    def validate(self) -> None:
+        config = self.config
+        if not 0 < config.saturation_level <= 1:
+            raise ProcessError(f"--saturation-level must be in (0, 1], got {config.saturation_level}")
+        if not 0 <= config.min_registered_fraction <= 1:
+            raise ProcessError(f"--min-registered-fraction must be in [0, 1], got {config.min_registered_fraction}")
+        if self.out.exists() and (self.out / "transforms.json").exists() and not config.overwrite:
+            raise ProcessError(f"{self.out}/transforms.json exists (use --overwrite to replace it)")
+        if config.target_spectra and config.primary_spectra is None:
+            raise ProcessError("--target-spectra need --primary-spectra (target lights are fitted onto the primaries' spectra)")
+        if bool(config.linearity_parts) != (config.linearity_total is not None):
+            raise ProcessError("the superposition check needs both --linearity-parts and --linearity-total")
+
+    def collect(self) -> None:
+        config = self.config
+        reference_paths = [Path(p).resolve() for p in self.reference_paths()]
+        for path in reference_paths:
+            if not path.is_file():
+                raise ProcessError(f"{path}: reference image not found")
+        paths = [p for p in find_images(config.images, config.include, config.exclude) if p.resolve() not in reference_paths]
+        if not paths:
+            raise ProcessError(f"{config.images}: no images besides the reference images")
+        names = [p.name for p in paths]
+        if len(set(names)) != len(names):
+            raise ProcessError(f"{config.images}: repeated file names")
+        self.encoding = resolve_encoding(paths + reference_paths, config.encoding)
+        for note in self.encoding.notes:
+            self.warn(note)
+        self.report["encoding"] = asdict(self.encoding)
+        for index, path in enumerate(paths):
+            self.frames.append(Frame(path.name, path, path, f"{index:05d}_{path.stem}.png"))
+        for primary, path in zip(self.primaries, reference_paths):
+            self.references.append(Frame(path.name, path, path, f"ref_{primary}.png", reference=primary))
+
+    def reference_paths(self) -> Sequence[Path]:
+        return ()
+
+    def prepare_images(self) -> None:
+        """Convert RAW files, count clipped pixels, write the grey copies SfM runs on."""
+        started = time.perf_counter()
+        grey_dir = self.out / "colmap" / "images"
+        if grey_dir.exists():
+            shutil.rmtree(grey_dir)
+        grey_dir.mkdir(parents=True)
+        import cv2
+
+        size = None
+        saturation = {}
+        for frame in self.frames + self.references:
+            if is_raw(frame.source):
+                linear = read_encoded(frame.source)
+                converted = self.out / ("images" if frame.reference is None else "references") / f"{frame.source.stem}.png"
+                converted.parent.mkdir(parents=True, exist_ok=True)
+                write_linear_png16(converted, linear)
+                frame.data_path = converted
+            linear, valid = self.read(frame)
+            frame.height, frame.width = linear.shape[:2]
+            if size is None:
+                size = (frame.width, frame.height)
+            elif size != (frame.width, frame.height):
+                raise ProcessError(
+                    f"{frame.source}: image is {frame.width}×{frame.height}, others are {size[0]}×{size[1]} (one camera, one size)"
+                )
+            frame.saturated_fraction = float(1.0 - valid.mean())
+            saturation[frame.name] = frame.saturated_fraction
+            if frame.saturated_fraction > self.config.warn_saturated_fraction:
+                self.warn(f"{frame.name}: {frame.saturated_fraction:.1%} of the pixels are clipped (masked out in training)")
+            if frame.reference is None and self.config.poses is None:
+                cv2.imwrite(str(grey_dir / frame.grey_name), sfm_grey(linear, valid))
+        self.report["saturated_fraction"] = saturation
+        self.report["timings_s"]["images"] = time.perf_counter() - started
+
+    def check_linearity(self) -> None:
+        config = self.config
+        checks = {}
+        if config.linearity_parts:
+            parts = [read_encoded(Path(p)) for p in config.linearity_parts]
+            total = read_encoded(Path(config.linearity_total))
+            checks["linearity_images"] = superposition_check(parts, total, config.saturation_level)
+        checks.update(self.extra_linearity_checks())
+        self.report["superposition_checks"] = {k: asdict(v) for k, v in checks.items()}
+        for name, check in checks.items():
+            log(f"{name}: {check.summary()}")
+            chosen = check.error_linear if self.encoding.encoding == "linear" else check.error_srgb
+            other = check.error_srgb if self.encoding.encoding == "linear" else check.error_linear
+            other_name = "srgb" if self.encoding.encoding == "linear" else "linear"
+            # the other encoding explains the images clearly better: they are probably encoded that way
+            switch = chosen > 0.01 and other < chosen / 3
+            if chosen > config.max_superposition_error or switch:
+                hint = (
+                    f"; they look {other_name}-encoded (error {other:.1%} if so): pass --encoding {other_name}"
+                    if switch
+                    else "; is the camera response linear, the exposure fixed and nothing moved between the shots?"
+                )
+                raise ProcessError(
+                    f"{name}: superposition fails for {self.encoding.encoding} images: error {chosen:.1%} "
+                    f"(max {config.max_superposition_error:.1%}){hint}"
+                )
+
+    def extra_linearity_checks(self) -> Dict[str, object]:
+        return {}
+
+    def sfm_extra_images(self) -> List[str]:
+        return []
+
+    def solve_poses(self) -> None:
+        config = self.config
+        if config.poses is not None:
+            self.poses_from_file(Path(config.poses))
+            return
+        from fluonerf_ns.process.sfm import run_sfm
+
+        started = time.perf_counter()
+        names = [f.grey_name for f in self.frames] + self.sfm_extra_images()
+        log(f"structure from motion on {len(names)} images ...")
+        result = run_sfm(self.out / "colmap" / "images", names, self.out / "colmap", config.sfm.options())
+        self.sfm = result
+        self.camera_json = result.camera.intrinsics_json()
+        for frame in self.frames:
+            w2c = result.cam_from_world.get(frame.grey_name)
+            if w2c is not None:
+                frame.c2w = colmap_to_nerfstudio(w2c)
+        registered = [f for f in self.frames if f.c2w is not None]
+        total = len(self.frames)
+        need = max(config.min_registered, math.ceil(config.min_registered_fraction * total))
+        missing = [f.name for f in self.frames if f.c2w is None]
+        self.report["sfm"] = {
+            "registered": len(registered),
+            "images": total,
+            "unregistered": missing,
+            "camera": {"model": result.camera.model, "params": result.camera.params.tolist()},
+            "points": int(len(result.points_xyz)),
+            "mean_reprojection_error_px": result.mean_reprojection_error_px,
+            "models": result.num_models,
+            "timings_s": result.timings_s,
+        }
+        self.report["timings_s"]["sfm"] = time.perf_counter() - started
+        log(
+            f"structure from motion registered {len(registered)} of {total} images "
+            f"({len(result.points_xyz)} points, reprojection error {result.mean_reprojection_error_px:.2f} px)"
+        )
+        if len(registered) < need:
+            shown = ", ".join(missing[:10]) + (f" and {len(missing) - 10} more" if len(missing) > 10 else "")
+            raise ProcessError(
+                f"structure from motion registered only {len(registered)} of {total} images (need at least {need}: "
+                f"--min-registered {config.min_registered}, --min-registered-fraction {config.min_registered_fraction}); "
+                f"not registered: {shown}. Try --sfm.relaxed, --sfm.matcher exhaustive, more overlap between views, "
+                "or better-exposed images"
+            )
+        for frame in self.frames:
+            if frame.c2w is None:
+                self.exclude(frame, "not registered by structure from motion")
+        self.write_point_cloud(result.points_xyz)
+
+    def poses_from_file(self, path: Path) -> None:
+        if not path.is_file():
+            raise ProcessError(f"{path}: poses file not found")
+        meta = json.loads(path.read_text())
+        intrinsic_keys = ("camera_model", "fl_x", "fl_y", "cx", "cy", "w", "h", "k1", "k2", "k3", "k4", "p1", "p2")
+        self.camera_json = {k: meta[k] for k in intrinsic_keys if k in meta}
+        if not {"fl_x", "fl_y", "cx", "cy"} <= set(self.camera_json):
+            raise ProcessError(f"{path}: needs shared intrinsics (fl_x, fl_y, cx, cy) at the top level")
+        poses = {}
+        for frame in meta.get("frames", []):
+            poses[Path(frame["file_path"]).name] = np.asarray(frame["transform_matrix"], float)
+        for frame in self.frames + self.references:
+            if frame.name in poses:
+                frame.c2w = poses[frame.name]
+        for frame in self.frames:
+            if frame.c2w is None:
+                self.exclude(frame, f"no pose for it in {path}")
+        kept = sum(f.c2w is not None for f in self.frames)
+        self.report["poses"] = {"file": str(path), "frames_with_pose": kept, "images": len(self.frames)}
+        if kept == 0:
+            raise ProcessError(f"{path}: no frame of it matches an image of {self.config.images} by file name")
+        if "applied_transform" in meta:
+            self.report["poses"]["applied_transform"] = meta["applied_transform"]
+
+    def write_point_cloud(self, points_colmap: np.ndarray) -> None:
+        points = colmap_world_to_nerfstudio(points_colmap)
+        with open(self.out / "sparse_pc.ply", "w") as handle:
+            handle.write(
+                f"ply\nformat ascii 1.0\nelement vertex {len(points)}\nproperty float x\nproperty float y\n"
+                "property float z\nproperty uint8 red\nproperty uint8 green\nproperty uint8 blue\nend_header\n"
+            )
+            for x, y, z in points:
+                handle.write(f"{x:.6f} {y:.6f} {z:.6f} 128 128 128\n")
+
+    def precheck(self) -> None:
+        """Checks of the light inputs that need no poses (run before the slow steps)."""
+
+    def solve_lights(self) -> None:
+        raise NotImplementedError
+
+    def load_spectra(self) -> None:
+        config = self.config
+        if config.primary_spectra is not None:
+            measured = read_spectrometer_csv(Path(config.primary_spectra), smoothing_nm=config.spectrum_smoothing_nm)
+            for note in measured.notes:
+                self.warn(f"{config.primary_spectra}: {note}")
+            missing = [p for p in self.primaries if p not in measured.names]
+            if missing:
+                raise ProcessError(
+                    f"{config.primary_spectra}: no column for primaries {missing} (columns: {', '.join(measured.names)})"
+                )
+            self.primary_spectra = np.stack([measured.spectra[measured.names.index(p)] for p in self.primaries])
+            if np.any(self.primary_spectra.max(axis=1) <= 0):
+                raise ProcessError(f"{config.primary_spectra}: a primary's spectrum is zero everywhere")
+            write_spectra_csv(self.out / "spectra" / "primaries.csv", self.primaries, self.primary_spectra)
+            self.report["primary_spectra"] = {"file": str(config.primary_spectra), "measured_range_nm": measured.measured_range_nm, "measured_step_nm": measured.measured_step_nm}
+        targets: Dict[str, np.ndarray] = {}
+        for path in config.target_spectra:
+            measured = read_spectrometer_csv(Path(path), smoothing_nm=config.spectrum_smoothing_nm)
+            for note in measured.notes:
+                self.warn(f"{path}: {note}")
+            for name, spectrum in zip(measured.names, measured.spectra):
+                if name in targets:
+                    raise ProcessError(f"{path}: target light {name!r} is given twice")
+                if name in self.primaries:
+                    raise ProcessError(f"{path}: target light {name!r} has the name of a primary")
+                targets[name] = spectrum
+        self.targets = targets
+        fits = {}
+        for name, spectrum in targets.items():
+            file_name = f"lights/{safe_name(name)}.csv"
+            write_spectra_csv(self.out / file_name, [name], spectrum[None])
+            self.relight[name] = {"spectrum": file_name}
+            from fluonerf_ns.spectra.fitting import fit_light
+
+            fit = fit_light(spectrum, self.primary_spectra, name=name, warn=False)
+            fits[name] = {"coefficients": fit.coeffs.tolist(), "summary": fit.summary(), "warnings": fit.warnings}
+            log(f"target light {name}: {fit.summary()}")
+        self.report["target_lights"] = fits
+
+    def splits(self, kept: List[Frame]) -> Dict[str, List[str]]:
+        config = self.config
+        training_candidates = [f for f in kept if f.reference is None]
+        if config.test_frames:
+            test = [f for f in training_candidates if any(fnmatch.fnmatch(f.name, p) for p in config.test_frames)]
+            if not test:
+                self.warn(f"--test-frames {list(config.test_frames)} match no kept frame")
+        elif config.holdout_every > 0:
+            test = training_candidates[:: config.holdout_every]
+        else:
+            test = []
+        test_names = {f.name for f in test}
+        if config.val_frames:
+            val = [f for f in training_candidates if any(fnmatch.fnmatch(f.name, p) for p in config.val_frames)]
+        else:
+            val = test
+        val_names = {f.name for f in val}
+        train = [f for f in kept if f.name not in test_names and f.name not in val_names]
+        if not train:
+            raise ProcessError("no training frame left after the test/validation split")
+        if not test:
+            test = val = train[:1]
+            self.warn("no test frames: the first training frame doubles as test/validation frame")
+        return {
+            "train_filenames": [self.file_path(f) for f in train],
+            "val_filenames": [self.file_path(f) for f in val],
+            "test_filenames": [self.file_path(f) for f in test],
+        }
+
+    def file_path(self, frame: Frame) -> str:
+        return Path(os.path.relpath(frame.data_path.resolve(), self.out)).as_posix()
+
+    def write(self) -> Path:
+        kept = [f for f in self.frames + self.references if f.excluded is None and f.c2w is not None and f.light is not None]
+        if not getattr(self.config, "include_references", False):
+            kept = [f for f in kept if f.reference is None]
+        if not kept:
+            raise ProcessError("no frame left to write (all excluded; see the messages above)")
+        data: Dict[str, object] = dict(self.camera_json)
+        data["primaries"] = list(self.primaries)
+        if self.primary_spectra is not None:
+            data["primary_spectra"] = "spectra/primaries.csv"
+        data["image_encoding"] = self.encoding.encoding
+        data["saturation_level"] = self.config.saturation_level
+        if self.relight:
+            data["relight_lights"] = self.relight
+        frames_json = []
+        for frame in kept:
+            entry = {"file_path": self.file_path(frame), "transform_matrix": np.asarray(frame.c2w).tolist(), "light": frame.light}
+            if frame.light_name:
+                entry["light_name"] = frame.light_name
+            frames_json.append(entry)
+        data["frames"] = frames_json
+        if self.config.poses is None:
+            data["applied_transform"] = APPLIED_TRANSFORM.tolist()
+            data["ply_file_path"] = "sparse_pc.ply"
+        elif "applied_transform" in self.report.get("poses", {}):
+            data["applied_transform"] = self.report["poses"]["applied_transform"]
+        data.update(self.splits(kept))
+        data["fluonerf_process"] = {"report": "process_report.json", "frames_kept": len(kept), "frames_excluded": len(self.report["excluded"])}
+        path = self.out / "transforms.json"
+        path.write_text(json.dumps(data, indent=2))
+        self.report["frames_written"] = len(kept)
+        (self.out / "process_report.json").write_text(json.dumps(self.report, indent=2, default=_json_default))
+        return path
+
+    def run(self) -> Dict[str, object]:
+        started = time.perf_counter()
+        self.validate()
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.collect()
+        self.load_spectra()
+        self.precheck()
+        self.prepare_images()
+        self.check_linearity()
+        self.solve_poses()
+        self.solve_lights()
+        path = self.write()
+        self.report["timings_s"]["total"] = time.perf_counter() - started
+        (self.out / "process_report.json").write_text(json.dumps(self.report, indent=2, default=_json_default))
+        log(f"wrote {path}: {self.report['frames_written']} frames, {len(self.report['excluded'])} excluded")
+        return self.report
+
+
+def safe_name(name: str) -> str:
+    import re
+
+    return re.sub(r"[^A-Za-z0-9_.+-]", "_", name)
+
+
+def _json_default(value):
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"not JSON serialisable: {type(value)}")
+
+
+# ---------------------------------------------------------------------------------------------
+# display captures
+
+
+class DisplayProcessor(Processor):
+    """C = 3: lights calibrated on a reflective patch against reference images (the paper's eq. 3)."""
+
+    config: DisplayConfig
+
+    @property
+    def primaries(self) -> List[str]:
+        return list(self.config.primaries)
+
+    def reference_paths(self) -> Sequence[Path]:
+        return self.config.references
+
+    def validate(self) -> None:
+        super().validate()
+        config = self.config
+        if len(config.primaries) != 3:
+            raise ProcessError(
+                f"a display capture has 3 primaries (got {len(config.primaries)}: {list(config.primaries)}); with more "
+                "than 3 the patch method is under-determined: use `fluonerf-process lightstage` with a sync file"
+            )
+        if len(config.references) != len(config.primaries):
+            raise ProcessError(
+                f"--references needs one image per primary ({' '.join(config.primaries)}), taken from one viewpoint, "
+                f"got {len(config.references)}"
+            )
+        if config.frame_patch_masks is None and config.patch_box is None and config.patch_mask is None:
+            raise ProcessError(cal.NO_PATCH_MESSAGE)
+        if config.frame_patch_masks is not None and not Path(config.frame_patch_masks).is_dir():
+            raise ProcessError(f"{config.frame_patch_masks}: --frame-patch-masks folder not found")
+        if config.poses is not None and config.frame_patch_masks is None:
+            raise ProcessError(
+                "--poses brings no 3D structure to place the patch in the frames: give --frame-patch-masks DIR, "
+                "or let structure from motion run"
+            )
+
+    def precheck(self) -> None:
+        import cv2
+
+        first = cv2.imread(str(self.references[0].source), cv2.IMREAD_UNCHANGED) if not is_raw(self.references[0].source) else None
+        if first is not None:
+            self.reference_mask(first.shape[1], first.shape[0])  # fail early on a bad box or mask
+
+    def reference_mask(self, width: int, height: int) -> np.ndarray:
+        config = self.config
+        if config.patch_box is not None or config.patch_mask is not None:
+            return cal.patch_mask(width, height, config.patch_box, config.patch_mask)
+        mask = cal.load_frame_mask(Path(config.frame_patch_masks), self.references[0].name, (height, width))
+        if mask is None:
+            raise ProcessError(
+                f"no patch for the reference images: give --patch-box/--patch-mask, or a mask "
+                f"{Path(self.references[0].name).stem}.png in {config.frame_patch_masks}"
+            )
+        return mask
+
+    def extra_linearity_checks(self) -> Dict[str, object]:
+        if self.config.reference_white is None:
+            return {}
+        parts = [read_encoded(r.source) for r in self.references]
+        return {"reference_white": superposition_check(parts, read_encoded(Path(self.config.reference_white)), self.config.saturation_level)}
+
+    def sfm_extra_images(self) -> List[str]:
+        import cv2
+
+        total, valid_all = None, None
+        for reference in self.references:
+            image, valid = self.read(reference)
+            total = image.astype(np.float64) if total is None else total + image
+            valid_all = valid if valid_all is None else valid_all & valid
+        cv2.imwrite(str(self.out / "colmap" / "images" / REFERENCE_GREY_NAME), sfm_grey(total, valid_all))
+        return [REFERENCE_GREY_NAME]
+
+    def solve_poses(self) -> None:
+        super().solve_poses()
+        if self.sfm is not None:
+            w2c = self.sfm.cam_from_world.get(REFERENCE_GREY_NAME)
+            if w2c is None:
+                if self.config.frame_patch_masks is None:
+                    raise ProcessError(
+                        "structure from motion did not register the reference view (the sum of the reference images), "
+                        "so the patch cannot be located in the frames; take the references from a viewpoint that overlaps "
+                        "the frames, or give --frame-patch-masks DIR"
+                    )
+                self.warn("the reference view was not registered: the reference images get no pose and are not trained on")
+            else:
+                for reference in self.references:
+                    reference.c2w = colmap_to_nerfstudio(w2c)
+
+    def solve_lights(self) -> None:
+        config = self.config
+        started = time.perf_counter()
+        loaded = [(r.reference, *self.read(r)) for r in self.references]
+        height, width = loaded[0][1].shape[:2]
+        mask = self.reference_mask(width, height)
+        reference = cal.reference_patch(loaded, mask, config.limits)
+        log(
+            "reference patch ({} px): ".format(int(mask.sum()))
+            + ", ".join(f"{n} mean {np.round(s.mean, 4).tolist()}" for n, s in zip(reference.names, reference.stats))
+        )
+        transfer = None
+        calibration: Dict[str, object] = {"patch_pixels": int(mask.sum()), "references": {n: asdict(s) for n, s in zip(reference.names, reference.stats)}}
+        if config.frame_patch_masks is None:
+            K, dist = self.sfm.camera.opencv()
+            w2c = self.sfm.cam_from_world[REFERENCE_GREY_NAME]
+            xy, xyz, _ = self.sfm.observations[REFERENCE_GREY_NAME]
+            centre = -w2c[:3, :3].T @ w2c[:3, 3]
+            plane = cal.fit_patch_plane(mask, xy, xyz, centre)
+            calibration["plane"] = {
+                "points": plane.num_points, "inliers": plane.num_inliers, "dilation_px": plane.dilation_px,
+                "rms_distance_relative": plane.rms_distance / max(float(np.median(np.linalg.norm(xyz - centre, axis=1))), 1e-12),
+            }
+            log(f"patch plane from {plane.num_inliers} of {plane.num_points} SfM points" + (f" (mask grown by {plane.dilation_px} px)" if plane.dilation_px else ""))
+            transfer = cal.PatchTransfer(mask, w2c, K, dist, plane)
+        lights: Dict[str, cal.FrameLight] = {}
+        for frame in self.frames:
+            if frame.excluded is not None:
+                continue
+            image, valid = self.read(frame)
+            if transfer is not None:
+                light = cal.calibrate_with_transfer(
+                    frame.name, image, valid, self.sfm.cam_from_world[frame.grey_name], transfer, reference, config.limits
+                )
+            else:
+                frame_mask = cal.load_frame_mask(Path(config.frame_patch_masks), frame.name, image.shape[:2])
+                if frame_mask is None:
+                    lights[frame.name] = cal.FrameLight(frame.name, None, None, None, None, excluded=f"no patch mask {Path(frame.name).stem}.* in {config.frame_patch_masks}")
+                    self.exclude(frame, lights[frame.name].excluded)
+                    continue
+                light = cal.calibrate_with_mask(frame.name, image, valid, frame_mask, reference, config.limits)
+            lights[frame.name] = light
+            for message in light.warnings:
+                self.warn(f"{frame.name}: {message}")
+            if light.excluded is not None:
+                self.exclude(frame, light.excluded)
+                continue
+            frame.light = [round(c, 8) for c in light.coefficients]
+            log(
+                f"{frame.name}: light {np.round(light.coefficients, 4).tolist()}, residual {light.residual:.2%}"
+                + (f", per-pixel {light.inconsistency:.1%}" if light.inconsistency is not None else "")
+            )
+        for primary, frame in zip(self.primaries, self.references):
+            frame.light = [1.0 if p == primary else 0.0 for p in self.primaries]
+            frame.light_name = primary
+        calibration.update(cal.summarise(lights))
+        self.report["calibration"] = calibration
+        self.report["lights"] = {name: light.to_json() for name, light in lights.items()}
+        self.report["timings_s"]["lights"] = time.perf_counter() - started
+        residual = calibration.get("residual")
+        log(
+            f"calibrated {calibration['kept']} of {calibration['frames']} frames"
+            + (f"; residual mean {residual['mean']:.2%}, max {residual['max']:.2%}" if residual else "")
+        )
+
+
+# ---------------------------------------------------------------------------------------------
+# light-stage captures
+
+
+class LightStageProcessor(Processor):
+    """C > 3: LED intensities per frame from the sync file, spectra from the spectrometer."""
+
+    config: LightStageConfig
+
+    def __init__(self, config: LightStageConfig):
+        super().__init__(config)
+        self._primaries: List[str] = list(config.primaries)
+        self.sync_table: Optional[SyncTable] = None
+
+    @property
+    def primaries(self) -> List[str]:
+        return self._primaries
+
+    def validate(self) -> None:
+        super().validate()
+        config = self.config
+        if not Path(config.sync).is_file():
+            raise ProcessError(f"{config.sync}: sync file not found")
+        if not self._primaries:
+            if config.primary_spectra is None:
+                raise ProcessError(
+                    "name the light stage's LEDs: --primary-spectra FILE (its columns; also needed to relight under "
+                    "measured spectra) or --primaries NAME ..."
+                )
+            self._primaries = read_spectrometer_csv(Path(config.primary_spectra)).names
+        if len(set(self._primaries)) != len(self._primaries):
+            raise ProcessError(f"primary names repeat: {self._primaries}")
+        if len(self._primaries) < 3:
+            raise ProcessError(f"need at least 3 primaries, got {self._primaries}")
+        if len(self._primaries) == 3:
+            self.warn("a light stage with 3 primaries: the display mode could calibrate its lights from a patch instead")
+        if not config.intensity_scale > 0:
+            raise ProcessError(f"--intensity-scale must be positive, got {config.intensity_scale}")
+
+    def precheck(self) -> None:
+        config = self.config
+        self.sync_table = read_sync_csv(
+            Path(config.sync), [f.name for f in self.frames], self.primaries, list(self.targets), config.intensity_scale
+        )
+        unsynced = self.sync_table.unsynced
+        if unsynced and not config.allow_unsynced:
+            shown = ", ".join(unsynced[:8]) + (f" and {len(unsynced) - 8} more" if len(unsynced) > 8 else "")
+            raise ProcessError(
+                f"{config.sync}: {len(unsynced)} image(s) have no row in the sync file: {shown}; add them, remove them "
+                "(--exclude), or pass --allow-unsynced to leave them out"
+            )
+        self.report["sync"] = {
+            "file": str(config.sync),
+            "frames_lit_by_leds": len(self.sync_table.coefficients),
+            "frames_lit_by_target_lights": len(self.sync_table.target_lights),
+            "unsynced": unsynced,
+        }
+
+    def solve_lights(self) -> None:
+        table = self.sync_table
+        for frame in self.frames:
+            if frame.excluded is not None:
+                continue
+            if frame.name in table.coefficients:
+                frame.light = [float(c) for c in table.coefficients[frame.name]]
+                on = [p for p, c in zip(self.primaries, frame.light) if c > 0]
+                frame.light_name = on[0] if len(on) == 1 else None
+            elif frame.name in table.target_lights:
+                name, intensity = table.target_lights[frame.name]
+                frame.light = dict(self.relight[name])
+                if intensity != 1.0:
+                    frame.light["scale"] = float(intensity)
+                frame.light_name = name
+            else:
+                self.exclude(frame, "no row in the sync file")
+        log(
+            f"lights from {self.config.sync}: {len(table.coefficients)} frames lit by LEDs, "
+            f"{len(table.target_lights)} by target lights"
+        )
+
+
+def process_display(config: DisplayConfig) -> Dict[str, object]:
+    return DisplayProcessor(config).run()
+
+
+def process_lightstage(config: LightStageConfig) -> Dict[str, object]:
+    return LightStageProcessor(config).run()
