@@ -343,7 +343,6 @@ class Processor:
         log(f"structure from motion on {len(names)} images ...")
         result = run_sfm(self.out / "colmap" / "images", names, self.out / "colmap", config.sfm.options())
         self.sfm = result
-        self.camera_json = result.camera.intrinsics_json()
         for frame in self.frames:
             w2c = result.cam_from_world.get(frame.grey_name)
             if w2c is not None:
@@ -356,7 +355,7 @@ class Processor:
             "registered": len(registered),
             "images": total,
             "unregistered": missing,
-            "camera": {"model": result.camera.model, "params": result.camera.params.tolist()},
+            "camera": None if result.camera is None else {"model": result.camera.model, "params": result.camera.params.tolist()},
             "points": int(len(result.points_xyz)),
             "mean_reprojection_error_px": result.mean_reprojection_error_px,
             "models": result.num_models,
@@ -372,9 +371,11 @@ class Processor:
             raise ProcessError(
                 f"structure from motion registered only {len(registered)} of {total} images (need at least {need}: "
                 f"--min-registered {config.min_registered}, --min-registered-fraction {config.min_registered_fraction}); "
-                f"not registered: {shown}. Try --sfm.relaxed, --sfm.matcher exhaustive, more overlap between views, "
-                "or better-exposed images"
+                f"not registered: {shown}. "
+                + ("No image pair had enough matches to start a reconstruction. " if result.camera is None else "")
+                + "Try --sfm.relaxed, more overlap between views, more texture, or better-exposed images"
             )
+        self.camera_json = result.camera.intrinsics_json()
         for frame in self.frames:
             if frame.c2w is None:
                 self.exclude(frame, "not registered by structure from motion")
@@ -530,14 +531,19 @@ class Processor:
         started = time.perf_counter()
         self.validate()
         self.out.mkdir(parents=True, exist_ok=True)
-        self.collect()
-        self.load_spectra()
-        self.precheck()
-        self.prepare_images()
-        self.check_linearity()
-        self.solve_poses()
-        self.solve_lights()
-        path = self.write()
+        try:
+            self.collect()
+            self.load_spectra()
+            self.precheck()
+            self.prepare_images()
+            self.check_linearity()
+            self.solve_poses()
+            self.solve_lights()
+            path = self.write()
+        except ProcessError as error:  # keep what was learned, for diagnosis
+            self.report["error"] = str(error)
+            (self.out / "process_report.json").write_text(json.dumps(self.report, indent=2, default=_json_default))
+            raise
         self.report["timings_s"]["total"] = time.perf_counter() - started
         (self.out / "process_report.json").write_text(json.dumps(self.report, indent=2, default=_json_default))
         log(f"wrote {path}: {self.report['frames_written']} frames, {len(self.report['excluded'])} excluded")

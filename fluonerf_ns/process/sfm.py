@@ -125,7 +125,8 @@ class SfMCamera:
 class SfMResult:
     """Poses and sparse structure of the largest reconstruction."""
 
-    camera: SfMCamera
+    camera: Optional[SfMCamera]
+    """None when nothing could be reconstructed."""
     cam_from_world: Dict[str, np.ndarray]
     """Grey-copy name -> [3, 4] world-to-camera (COLMAP world, OpenCV camera axes), registered images only."""
     observations: Dict[str, Tuple[np.ndarray, np.ndarray, np.ndarray]]
@@ -169,8 +170,8 @@ def _reader_options(options: SfMOptions, width: int, height: int) -> "pycolmap.I
 def run_sfm(image_dir: Path, names: Sequence[str], work_dir: Path, options: Optional[SfMOptions] = None) -> SfMResult:
     """Run extraction, matching and incremental mapping on the grey copies ``names`` in ``image_dir``.
 
-    Raises ``ProcessError`` when nothing could be reconstructed; the caller decides whether the
-    number of registered images suffices.
+    When nothing could be reconstructed the result registers no image (``camera`` None); the
+    caller decides whether the number of registered images suffices.
     """
     options = options or SfMOptions()
     image_dir, work_dir = Path(image_dir), Path(work_dir)
@@ -237,11 +238,8 @@ def run_sfm(image_dir: Path, names: Sequence[str], work_dir: Path, options: Opti
     started = time.perf_counter()
     reconstructions = pycolmap.incremental_mapping(database, image_dir, sparse, options=pipeline)
     timings["mapping"] = time.perf_counter() - started
-    if not reconstructions:
-        raise ProcessError(
-            f"structure from motion registered 0 of {len(names)} images: no initial image pair had enough "
-            "matches (too little texture or overlap; try --sfm.relaxed, more images, or better-exposed ones)"
-        )
+    if not reconstructions:  # nothing reconstructed: the caller reports 0 registered images
+        return SfMResult(None, {}, {}, np.zeros((0, 3)), len(names), float("nan"), 0, timings)
     best = max(reconstructions.values(), key=lambda r: r.num_reg_images())
     if options.refine_distortion == "final" and best.num_reg_images() >= 3:
         started = time.perf_counter()

@@ -1,0 +1,220 @@
+"""fluonerf-process end to end.
+
+Runs with structure from motion go through the command line in a subprocess under a hard
+timeout: pycolmap is only ever imported there (it must come after numpy/Pillow, and a process
+that corrupted its heap can hang instead of exiting; ``subprocess.run(timeout=...)`` kills it).
+Runs without SfM (known poses) call the pipeline in this process.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+from typing import List
+
+import cv2
+import numpy as np
+import pytest
+
+from fluonerf_ns.dataparsers.fluonerf_dataparser import parse_lights
+from fluonerf_ns.process.errors import ProcessError
+from fluonerf_ns.process.pipeline import DisplayConfig, LightStageConfig, process_display, process_lightstage
+
+SFM_TIMEOUT_S = 300
+QUICK_TIMEOUT_S = 120
+
+
+def run_cli(args: List[str], timeout: float = QUICK_TIMEOUT_S) -> subprocess.CompletedProcess:
+    command = [sys.executable, "-m", "fluonerf_ns.process.cli", *[str(a) for a in args]]
+    env = dict(os.environ, CUDA_VISIBLE_DEVICES="", OMP_NUM_THREADS="2")
+    return subprocess.run(command, capture_output=True, text=True, timeout=timeout, env=env)
+
+
+def _png16(path: Path, linear: np.ndarray) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    data = np.round(np.clip(linear, 0, 1) * 65535).astype(np.uint16)
+    assert cv2.imwrite(str(path), np.ascontiguousarray(data[..., ::-1]))
+
+
+def _read16(path: Path) -> np.ndarray:
+    return cv2.imread(str(path), cv2.IMREAD_UNCHANGED)[..., ::-1].astype(np.float64) / 65535.0
+
+
+def _accepted_by_dataparser(out: Path):
+    meta = json.loads((out / "transforms.json").read_text())
+    return meta, parse_lights(meta, out, out / "transforms.json")
+
+
+# ---------------------------------------------------------------------------------------------
+# display capture, with structure from motion
+
+
+@pytest.fixture(scope="module")
+def display_capture(tmp_path_factory):
+    from fluonerf_ns.process.synthetic import render_display_capture
+
+    root = tmp_path_factory.mktemp("display")
+    capture = render_display_capture(root / "capture", resolution=256, num_views=12, samples_per_side=1)
+    # an under-exposed copy of a frame: registered, but its patch is too dark to calibrate
+    _png16(capture.images / "frame_dark.png", _read16(capture.images / "frame_005.png") * 0.004)
+    return capture
+
+
+def test_display_capture_poses_and_lights(display_capture, tmp_path):
+    capture = display_capture
+    out = tmp_path / "processed"
+    result = run_cli(
+        ["display", "--images", capture.images, "--references", *capture.references,
+         "--reference-white", capture.reference_white, "--patch-box", *capture.patch_box,
+         "--output-dir", out, "--sfm.num-threads", "2"],
+        timeout=SFM_TIMEOUT_S,
+    )
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    assert "structure from motion registered 13 of 13 images" in result.stdout
+    assert "superposition error" in result.stdout
+    report = json.loads((out / "process_report.json").read_text())
+    assert report["sfm"]["registered"] == 13 and report["sfm"]["unregistered"] == []
+    assert report["excluded"]["frame_dark.png"].startswith("patch too dark:")
+    assert "excluded frame_dark.png: patch too dark" in result.stdout
+
+    from fluonerf_ns.process.tools import compare_datasets
+
+    comparison = compare_datasets(out, capture.truth)
+    poses, lights = comparison["poses"], comparison["coefficients"]
+    assert poses["num_cameras"] == 12
+    assert poses["rotation_error_deg"]["max"] < 1.0, poses["rotation_error_deg"]
+    assert poses["position_error_relative"]["max"] < 0.01, poses["position_error_relative"]
+    assert lights["frames"] == 12
+    assert lights["relative_error"]["max"] < 0.02, lights["per_frame"]
+
+    meta, parsed = _accepted_by_dataparser(out)
+    assert meta["camera_model"] == "OPENCV" and {"k1", "k2", "p1", "p2"} <= set(meta)
+    assert all(not Path(f["file_path"]).is_absolute() for f in meta["frames"])
+    assert (out / meta["frames"][0]["file_path"]).resolve().parent == capture.images.resolve()  # points back to the originals
+    assert len(parsed.coeffs_by_file) == 12
+
+
+def test_too_few_registered_images_fail_with_a_message(tmp_path):
+    rng = np.random.default_rng(0)
+    images = tmp_path / "images"
+    for i in range(5):  # unrelated smooth random patterns: nothing to match
+        noise = cv2.GaussianBlur(rng.uniform(size=(128, 128, 3)), (0, 0), 2.0)
+        _png16(images / f"f{i}.png", (noise - noise.min()) / (noise.max() - noise.min()) * 0.8)
+    references = []
+    for primary in "CMY":
+        references.append(tmp_path / f"ref_{primary}.png")
+        _png16(references[-1], rng.uniform(0.2, 0.5, size=(128, 128, 3)))
+    result = run_cli(
+        ["display", "--images", images, "--references", *references, "--patch-box", 10, 10, 40, 40,
+         "--output-dir", tmp_path / "out", "--sfm.num-threads", "2"],
+        timeout=SFM_TIMEOUT_S,
+    )
+    assert result.returncode == 2, result.stdout[-2000:] + result.stderr[-2000:]
+    assert "fluonerf-process: error: structure from motion registered" in result.stderr
+    assert "of 5 images" in result.stderr
+    assert not (tmp_path / "out" / "transforms.json").exists()
+
+
+def test_no_patch_given_fails_before_any_work(tmp_path):
+    images = tmp_path / "images"
+    _png16(images / "f0.png", np.full((16, 16, 3), 0.3))
+    config = DisplayConfig(images=images, references=(images / "f0.png",) * 3, output_dir=tmp_path / "out")
+    with pytest.raises(ProcessError, match=r"no patch given: mark a purely reflective .* --patch-box X0 Y0 X1 Y1"):
+        process_display(config)
+    assert not (tmp_path / "out").exists()
+
+
+# ---------------------------------------------------------------------------------------------
+# display capture with known poses and per-frame patch masks (no SfM)
+
+
+def test_saturated_patch_frame_is_excluded_with_a_message(tmp_path, capsys):
+    rng = np.random.default_rng(1)
+    size = 48
+    texture = 0.5 + 0.5 * rng.uniform(size=(size, size, 1))
+    tints = np.array([[0.05, 0.5, 0.4], [0.3, 0.1, 0.4], [0.35, 0.4, 0.05]])
+    for primary, tint in zip("CMY", tints):
+        _png16(tmp_path / "refs" / f"ref_{primary}.png", texture * tint)
+    truth = {"f0.png": [1.0, 0.0, 0.0], "f1.png": [0.2, 0.5, 0.3], "f2.png": [0.0, 0.8, 0.6], "f3.png": [6.0, 6.0, 6.0]}
+    mask = np.zeros((size, size), np.uint8)
+    mask[8:40, 8:40] = 255
+    frames = []
+    for name, coefficients in truth.items():
+        _png16(tmp_path / "images" / name, (np.asarray(coefficients) @ tints) * texture)
+        (tmp_path / "masks").mkdir(exist_ok=True)
+        cv2.imwrite(str(tmp_path / "masks" / name), mask)
+        frames.append({"file_path": f"images/{name}", "transform_matrix": np.eye(4).tolist()})
+    poses = {"camera_model": "OPENCV", "fl_x": 50.0, "fl_y": 50.0, "cx": 24.0, "cy": 24.0, "w": size, "h": size, "frames": frames}
+    (tmp_path / "poses.json").write_text(json.dumps(poses))
+    out = tmp_path / "out"
+    process_display(
+        DisplayConfig(
+            images=tmp_path / "images", references=tuple(tmp_path / "refs" / f"ref_{p}.png" for p in "CMY"),
+            patch_box=(8, 8, 40, 40), frame_patch_masks=tmp_path / "masks", poses=tmp_path / "poses.json",
+            holdout_every=0, output_dir=out,
+        )
+    )
+    assert "excluded f3.png: patch saturated:" in capsys.readouterr().out
+    report = json.loads((out / "process_report.json").read_text())
+    assert "clipped" in report["excluded"]["f3.png"]
+    meta, _ = _accepted_by_dataparser(out)
+    written = {Path(f["file_path"]).name: f["light"] for f in meta["frames"]}
+    assert set(written) == {"f0.png", "f1.png", "f2.png"}
+    for name, light in written.items():
+        np.testing.assert_allclose(light, truth[name], atol=2e-4)
+
+
+# ---------------------------------------------------------------------------------------------
+# light stage
+
+
+@pytest.fixture(scope="module")
+def lightstage_capture(tmp_path_factory):
+    from fluonerf_ns.process.synthetic import render_lightstage_capture
+
+    return render_lightstage_capture(tmp_path_factory.mktemp("lightstage") / "capture", resolution=48, num_views=6, num_target_frames=2)
+
+
+def test_lightstage_capture_lights_and_spectra(lightstage_capture, tmp_path):
+    capture = lightstage_capture
+    out = tmp_path / "processed"
+    process_lightstage(
+        LightStageConfig(
+            images=capture.images, sync=capture.sync, primary_spectra=capture.primary_spectra,
+            target_spectra=(capture.target_spectra,), poses=capture.poses, test_frames=("frame_005.png",), output_dir=out,
+        )
+    )
+    truth = json.loads(capture.truth.read_text())
+    meta, parsed = _accepted_by_dataparser(out)
+    assert meta["primaries"] == truth["primaries"] and len(meta["primaries"]) == 6
+    frames = {Path(f["file_path"]).name: f for f in meta["frames"]}
+    for name, on in truth["lights"].items():
+        light = frames[name]["light"]
+        if isinstance(light, list):
+            np.testing.assert_allclose(light, [on.get(p, 0.0) for p in truth["primaries"]])
+        else:
+            (target,) = on
+            assert light == {"spectrum": f"lights/{target}.csv"} and frames[name]["light_name"] == target
+    # the spectrometer's spectra, resampled onto the grid, match the generator's
+    from fluonerf_ns.spectra.lights import read_spectra_csv
+
+    _, primaries = read_spectra_csv(out / "spectra" / "primaries.csv")
+    expected = np.asarray(truth["primary_spectra"])
+    assert np.all(np.linalg.norm(primaries - expected, axis=1) / np.linalg.norm(expected, axis=1) < 0.02)
+    assert set(meta["relight_lights"]) == {"D65", "A"}
+    assert meta["test_filenames"] == [frames["frame_005.png"]["file_path"]]
+
+
+def test_sync_file_referring_to_missing_frames_fails_with_a_message(lightstage_capture, tmp_path):
+    capture = lightstage_capture
+    sync = tmp_path / "sync.csv"
+    sync.write_text(capture.sync.read_text() + "frame_042,led365,1\nframe_043,led450,0.5\n")
+    config = LightStageConfig(
+        images=capture.images, sync=sync, primary_spectra=capture.primary_spectra,
+        target_spectra=(capture.target_spectra,), poses=capture.poses, output_dir=tmp_path / "out",
+    )
+    with pytest.raises(ProcessError, match=r"the sync file refers to 2 frame\(s\) with no image in the capture: frame_042, frame_043"):
+        process_lightstage(config)
