@@ -1,0 +1,154 @@
+"""Dataparsers of the baselines: the same fluonerf data format, read from the baseline's own
+transforms file (``transforms_wnerf.json`` / ``transforms_rgbnerf.json`` written by
+``fluonerf-synth --baselines``) when ``--data`` names a folder that has one."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterator, Optional, Tuple, Type
+
+import numpy as np
+import torch
+
+from nerfstudio.data.dataparsers.nerfstudio_dataparser import Nerfstudio
+from nerfstudio.utils.rich_utils import CONSOLE
+
+from fluonerf_ns.baselines.white_balance import translate_to_channel_primaries
+from fluonerf_ns.data.light_spec import FluoNeRFDataError
+from fluonerf_ns.dataparsers.fluonerf_dataparser import (
+    COEFFS_KEY,
+    FluoNeRFDataParser,
+    FluoNeRFDataParserConfig,
+    ParsedLights,
+    parse_lights,
+)
+
+
+def resolve_transforms(data: Path, transforms_name: str) -> Path:
+    """The transforms file to read: ``data`` itself if it is a .json, else ``data/transforms_name``
+    when it exists, else ``data/transforms.json``."""
+    data = Path(data)
+    if data.suffix == ".json":
+        return data
+    if transforms_name and (data / transforms_name).is_file():
+        return data / transforms_name
+    return data / "transforms.json"
+
+
+class _TransformsFileMixin:
+    """Reads ``config.transforms_name`` from a data folder instead of transforms.json."""
+
+    config: FluoNeRFDataParserConfig
+
+    def _transforms_file(self) -> Tuple[Path, Path]:
+        path = resolve_transforms(self.config.data, getattr(self.config, "transforms_name", ""))
+        return path, path.parent
+
+    @contextlib.contextmanager
+    def _reading(self, path: Path) -> Iterator[None]:
+        """nerfstudio's parser reads ``config.data``: point it at the chosen file for the call."""
+        original = self.config.data
+        self.config.data = path
+        try:
+            yield
+        finally:
+            self.config.data = original
+
+
+@dataclass
+class RGBNeRFDataParserConfig(FluoNeRFDataParserConfig):
+    """fluonerf-data, reading transforms_rgbnerf.json (R, G, B / one of three LEDs per frame) when present."""
+
+    _target: Type = field(default_factory=lambda: RGBNeRFDataParser)
+    transforms_name: str = "transforms_rgbnerf.json"
+    """File read when --data is a folder that has it (else transforms.json)."""
+
+
+class RGBNeRFDataParser(_TransformsFileMixin, FluoNeRFDataParser):
+    """The fluonerf dataparser on the RGB-NeRF training set."""
+
+    config: RGBNeRFDataParserConfig
+
+    def _generate_dataparser_outputs(self, split="train"):
+        path, _ = self._transforms_file()
+        if path.name != self.config.transforms_name:
+            CONSOLE.log(f"[yellow]RGB-NeRF: no {self.config.transforms_name} in {self.config.data}; reading {path.name}")
+        with self._reading(path):
+            return super()._generate_dataparser_outputs(split)
+
+
+@dataclass
+class WNeRFDataParserConfig(FluoNeRFDataParserConfig):
+    """A data set whose frames' lights become white-balance gains (three 'channel primaries').
+
+    Accepts any number of primaries (one, e.g. ``"primaries": ["W"]``, is enough). Every frame's
+    light must be known as a spectrum: a spectrum file, a named light, or a primary name /
+    coefficients together with ``primary_spectra``.
+    """
+
+    _target: Type = field(default_factory=lambda: WNeRFDataParser)
+    transforms_name: str = "transforms_wnerf.json"
+    """File read when --data is a folder that has it (else transforms.json)."""
+    camera: Optional[str] = None
+    """Camera (colour-science name) whose responses set the gains; default: the data set's (see docs/benchmark.md)."""
+    white_light: Optional[str] = None
+    """Named light (e.g. D65) to take as the white reference instead of the training frames' mean light."""
+
+
+class WNeRFDataParser(_TransformsFileMixin, FluoNeRFDataParser):
+    """Reads a data set for W-NeRF: per-frame gains instead of primary coefficients."""
+
+    config: WNeRFDataParserConfig
+
+    def _generate_dataparser_outputs(self, split="train"):
+        transforms_file, data_dir = self._transforms_file()
+        if not transforms_file.is_file():
+            raise FluoNeRFDataError(f"{transforms_file}: not found")
+        try:
+            meta = json.loads(transforms_file.read_text())
+        except json.JSONDecodeError as error:
+            raise FluoNeRFDataError(f"{transforms_file}: not valid JSON ({error})") from None
+        translated, white_balance = translate_to_channel_primaries(
+            meta, data_dir, transforms_file, camera=self.config.camera, white_light=self.config.white_light
+        )
+        CONSOLE.log(
+            f"W-NeRF: white reference '{white_balance['white_name']}', camera '{white_balance['camera']}' "
+            f"({white_balance['camera_source']})"
+        )
+        lights = parse_lights(translated, data_dir, transforms_file)
+        with self._reading(transforms_file):
+            outputs = Nerfstudio._generate_dataparser_outputs(self, split)
+        attach_lights(self, outputs, lights, data_dir, set(translated.get("train_filenames", [])))
+        outputs.metadata["fluonerf"]["white_balance"] = white_balance
+        return outputs
+
+
+def attach_lights(parser: Nerfstudio, outputs, lights: ParsedLights, data_dir: Path, train_files=None) -> None:
+    """Per-frame coefficients into the cameras' metadata and the light summary into the outputs'
+    metadata, as ``FluoNeRFDataParser`` does."""
+    by_resolved = {parser._get_fname(Path(n), data_dir): c for n, c in lights.coeffs_by_file.items()}
+    names_resolved = {parser._get_fname(Path(n), data_dir): n2 for n, n2 in lights.light_names_by_file.items()}
+    coeffs = np.stack([by_resolved[Path(f)] for f in outputs.image_filenames])
+    outputs.cameras.metadata = dict(outputs.cameras.metadata or {})
+    outputs.cameras.metadata[COEFFS_KEY] = torch.from_numpy(coeffs.astype(np.float32))
+    train = [c for n, c in lights.coeffs_by_file.items() if not train_files or n in train_files]
+    train_coeffs = np.stack(train)
+    scale = np.ones(len(lights.primaries))
+    for c in range(len(lights.primaries)):
+        nonzero = train_coeffs[:, c][train_coeffs[:, c] > 0]
+        if len(nonzero):
+            scale[c] = float(np.median(nonzero))
+    outputs.metadata["fluonerf"] = {
+        "primaries": lights.primaries,
+        "primary_spectra": None if lights.primary_spectra is None else lights.primary_spectra.tolist(),
+        "image_encoding": lights.image_encoding,
+        "saturation_level": lights.saturation_level,
+        "viewing_coeffs": lights.viewing_coeffs.tolist(),
+        "relight_coeffs": {k: v.tolist() for k, v in lights.relight_coeffs.items()},
+        "coeff_scale": scale.tolist(),
+        "light_names": [names_resolved[Path(f)] for f in outputs.image_filenames],
+        "light_fit": lights.fit_config,
+    }

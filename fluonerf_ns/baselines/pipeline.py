@@ -1,0 +1,46 @@
+"""A VanillaPipeline whose average eval metrics (what ``ns-eval`` writes) also hold the per-light,
+masked metrics of ``fluonerf_ns.eval`` when the data set has test frames with ground truth."""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional, Type
+
+from nerfstudio.pipelines.base_pipeline import VanillaPipeline, VanillaPipelineConfig
+
+
+@dataclass
+class PerLightPipelineConfig(VanillaPipelineConfig):
+    """nerfstudio's pipeline; ns-eval's JSON gains 'per_light/<light>/<metric>' entries."""
+
+    _target: Type = field(default_factory=lambda: PerLightPipeline)
+    per_light_metrics: bool = True
+    """Add the per-light metrics (fluonerf_ns.eval.relighting_metrics) to the average eval metrics."""
+
+
+class PerLightPipeline(VanillaPipeline):
+    config: PerLightPipelineConfig
+
+    def data_dir(self) -> Path:
+        data = Path(self.datamanager.dataparser.config.data)
+        return data.parent if data.suffix == ".json" else data
+
+    def get_average_eval_image_metrics(
+        self, step: Optional[int] = None, output_path: Optional[Path] = None, get_std: bool = False
+    ):
+        metrics = super().get_average_eval_image_metrics(step=step, output_path=output_path, get_std=get_std)
+        if not self.config.per_light_metrics:
+            return metrics
+        from fluonerf_ns.bench.evaluation import evaluate_run
+
+        try:
+            summary = evaluate_run(self, self.data_dir())["summary"]
+        except (ValueError, FileNotFoundError, KeyError) as error:
+            warnings.warn(f"per-light metrics skipped: {error}")
+            return metrics
+        for light, values in summary.items():
+            for name, value in values.items():
+                metrics[f"per_light/{light}/{name}"] = float(value)
+        return metrics
