@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import sys
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import List, Literal, Optional, Union
@@ -287,6 +288,8 @@ Commands = Union[
 def entrypoint(args: Optional[List[str]] = None) -> None:
     """Entrypoint for ``fluonerf-render``."""
     tyro.extras.set_accent_color("bright_yellow")
+    # nerfstudio's camera code trips this torch deprecation on every frame; it says nothing about the render
+    warnings.filterwarnings("ignore", message="Using a non-tuple sequence for multidimensional indexing")
     command = tyro.cli(Commands, args=args)
     try:
         command.main()
