@@ -24,6 +24,7 @@ from fluonerf_ns.viewer.relight import (
     LightChoice,
     Relighter,
     camera_key,
+    compose_views,
     weight_slider_max,
 )
 from tests.test_model import make_pipeline
@@ -197,3 +198,25 @@ def test_camera_key_sees_pose_intrinsics_and_size(pipeline):
     resized.rescale_output_resolution(2.0)
     assert len({key, camera_key(moved), camera_key(zoomed), camera_key(resized)}) == 4
     assert camera_key(copy.deepcopy(camera)) == key
+
+
+def test_views_are_computed_only_when_read(display_relighter):
+    encoded = []
+
+    def encode(x):
+        encoded.append(x.shape)
+        return x
+
+    stack = torch.rand(6, 5, 3, 3)
+    relight = {"rgb_warm": torch.tensor([0.1, 0.5, 0.9])}
+    outputs = compose_views(display_relighter, stack, [0.2, 0.3, 0.4], encode, ["primary_C", "primary_M", "primary_Y"], relight)
+    assert list(outputs) == [
+        VIEW_RGB, VIEW_FLUORESCENCE, VIEW_WHITE, VIEW_WHITE_BALANCED, "primary_C", "primary_M", "primary_Y", "rgb_warm", "rgb_linear"
+    ]
+    assert "rgb" in outputs and not encoded  # listing the outputs computes nothing
+    first = outputs[VIEW_RGB]
+    assert outputs[VIEW_RGB] is first and len(encoded) == 1
+    torch.testing.assert_close(first, torch.einsum("c,hwcd->hwd", torch.tensor([0.2, 0.3, 0.4]), stack))
+    torch.testing.assert_close(outputs["rgb_warm"], torch.einsum("c,hwcd->hwd", relight["rgb_warm"], stack))
+    everything = dict(outputs.items())
+    assert len(encoded) == 8 and all(isinstance(v, torch.Tensor) for v in everything.values())

@@ -42,11 +42,8 @@ from fluonerf_ns.viewer.relight import (
     SOURCE_LED,
     SOURCE_MANUAL,
     TEMPERATURE_RANGE_K,
-    VIEW_FLUORESCENCE,
     VIEW_RGB,
     VIEW_RGB_LINEAR,
-    VIEW_WHITE,
-    VIEW_WHITE_BALANCED,
     CachedView,
     ComposedLight,
     LightChoice,
@@ -86,6 +83,13 @@ NO_SPECTRA_NOTE = (
     "cannot be fitted. Set the primary weights by hand or pick a coefficient preset; the "
     "fluorescence view uses a grey-world white.*"
 )
+
+
+def short_note(note: str, label: str) -> str:
+    """A fit warning without the light's name and the numbers the status already shows."""
+    if note.startswith(f"{label}: "):
+        note = note[len(label) + 2 :]
+    return note.split(" (predicted response error")[0]
 
 
 class RelightingPanel(ViewerControl):
@@ -258,6 +262,14 @@ class RelightingPanel(ViewerControl):
                 setattr(self.choice, key, value)
         return self._update_light()
 
+    def select(self, **changes) -> ComposedLight:
+        """Change the light as the controls would (fields of ``LightChoice``): the GUI follows and
+        the viewer shows a frame under the new light. For scripts driving a running viewer."""
+        light = self.set_choice(**changes)
+        self.request_frame()
+        self._sync_gui()
+        return light
+
     def _update_light(self) -> ComposedLight:
         assert self.relighter is not None
         with self._lock:
@@ -327,15 +339,18 @@ class RelightingPanel(ViewerControl):
         outputs = compose_views(
             self.relighter, entry.stack, self.coeffs(), model.encode_for_display, self._primary_keys, self._relight_keys
         )
-        ordered = {key: outputs.pop(key) for key in (VIEW_RGB, VIEW_FLUORESCENCE, VIEW_WHITE, VIEW_WHITE_BALANCED)}
-        ordered.update(outputs)
-        ordered.update(entry.extras)
+        outputs.update(entry.extras)
+        if self.viewer is not None:  # what the viewer will show, computed here so that the timing includes it
+            control = self.viewer.control_panel
+            for key in (control.output_render, control.split_output_render if control.split else None):
+                if key in outputs:
+                    outputs[key]
         seconds = time.perf_counter() - start
         height, width = entry.stack.shape[:2]
         self.frames[kind] += 1
-        self.last_frame = {"kind": kind, "seconds": seconds, "size": (int(width), int(height))}
+        self.last_frame = {"kind": kind, "seconds": seconds, "size": (int(width), int(height)), "finished": time.monotonic()}
         self._update_status()
-        return ordered
+        return outputs
 
     # ----------------------------------------------------------------------------------------
     # GUI state
@@ -345,9 +360,20 @@ class RelightingPanel(ViewerControl):
         if not self._handles or self.light is None:
             return
         with self._lock:
-            light, source = self.light, self.choice.source
-        if self._handles["source"].value != source:
-            self._handles["source"].value = source
+            light, choice = self.light, LightChoice(**vars(self.choice))
+        source = choice.source
+        # controls follow the choice (set here, they call back with no client: ignored)
+        for name, value in (
+            ("source", source),
+            ("peak", choice.led_peak_nm),
+            ("width", choice.led_half_width_nm),
+            ("temperature", choice.temperature_k),
+            ("intensity", choice.intensity),
+            ("same_power", choice.same_power),
+        ):
+            handle = self._handles.get(name)
+            if handle is not None and handle.value != value:
+                handle.value = value
         if source != SOURCE_MANUAL:
             for handle, value in zip(self._weights, light.coeffs):
                 clipped = float(np.clip(value, 0.0, self._weight_max))
@@ -368,15 +394,15 @@ class RelightingPanel(ViewerControl):
             if light.fit is not None:
                 fit = light.fit
                 lines.append(
-                    f"fit residual {fit.spectral_residual:.3f} (spectral), response error "
-                    f"{fit.response_error_reflective:.1%} reflective / {fit.response_error_fluorescent:.1%} fluorescent"
+                    f"fit: residual {fit.spectral_residual:.3f}, response error "
+                    f"{fit.response_error_reflective:.0%} reflective / {fit.response_error_fluorescent:.0%} fluorescent"
                 )
-            lines.extend(f"⚠ {note}" for note in light.notes)
+            lines.extend(f"⚠ {short_note(note, light.label)}" for note in light.notes)
         if self.last_frame:
             frame = self.last_frame
             width, height = frame["size"]
             lines.append(
-                f"last frame {width}×{height}: {frame['kind']} in {frame['seconds'] * 1000:.0f} ms "
+                f"frame {width}×{height}: {frame['kind']} in {frame['seconds'] * 1000:.0f} ms "
                 f"({self.frames['recomposed']} recomposed, {self.frames['full render']} full renders)"
             )
         return "  \n".join(lines)

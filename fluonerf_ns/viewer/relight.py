@@ -246,23 +246,94 @@ class Relighter:
         under_white = white @ reflector
         return under_light / under_white.clamp_min(1e-12)
 
-    def views(
-        self, stack: Tensor, coeffs: Sequence[float], encode: Callable[[Tensor], Tensor]
-    ) -> Dict[str, Tensor]:
-        """Recompose the views from linear primary images [..., C, 3]; ``encode`` is the display encoding."""
+    def views(self, stack: Tensor, coeffs: Sequence[float], encode: Callable[[Tensor], Tensor]) -> "LazyOutputs":
+        """The views from linear primary images [..., C, 3]; ``encode`` is the display encoding.
+
+        Each view is computed when first read: the viewer shows one or two outputs per frame.
+        """
         coeffs_t = torch.as_tensor(np.asarray(coeffs, np.float64), dtype=stack.dtype, device=stack.device)
         white_t = torch.as_tensor(self.white, dtype=stack.dtype, device=stack.device)
-        relit = torch.einsum("c,...cd->...d", coeffs_t, stack)
-        white = torch.einsum("c,...cd->...d", white_t, stack)
-        balanced = white * self.white_balance_gains(coeffs_t, stack)
-        views = {
-            VIEW_RGB: encode(relit),
-            VIEW_FLUORESCENCE: encode((relit - balanced).abs()),
-            VIEW_WHITE: encode(white),
-            VIEW_WHITE_BALANCED: encode(balanced),
-            VIEW_RGB_LINEAR: relit.clamp(0.0, 1.0),
-        }
+        relit = once(lambda: torch.einsum("c,...cd->...d", coeffs_t, stack))
+        white = once(lambda: torch.einsum("c,...cd->...d", white_t, stack))
+        balanced = once(lambda: white() * self.white_balance_gains(coeffs_t, stack))
+        views = LazyOutputs()
+        views.set_lazy(VIEW_RGB, lambda: encode(relit()))
+        views.set_lazy(VIEW_FLUORESCENCE, lambda: encode((relit() - balanced()).abs()))
+        views.set_lazy(VIEW_WHITE, lambda: encode(white()))
+        views.set_lazy(VIEW_WHITE_BALANCED, lambda: encode(balanced()))
+        views.set_lazy(VIEW_RGB_LINEAR, lambda: relit().clamp(0.0, 1.0))
         return views
+
+
+def once(function: Callable[[], Tensor]) -> Callable[[], Tensor]:
+    """``function``, evaluated on the first call only."""
+    memo: List[Tensor] = []
+
+    def value() -> Tensor:
+        if not memo:
+            memo.append(function())
+        return memo[0]
+
+    return value
+
+
+class LazyOutputs(dict):
+    """A dict of outputs some of which are computed when first read (``set_lazy``).
+
+    Reading through ``[]``, ``get``, ``items``, ``values`` or ``pop`` computes a value once;
+    ``keys``, ``in`` and iteration do not. The viewer lists the keys (its output dropdown) and
+    reads the one or two outputs it shows.
+    """
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._lazy: Dict[str, Callable[[], Tensor]] = {}
+
+    def set_lazy(self, key: str, function: Callable[[], Tensor]) -> None:
+        dict.__setitem__(self, key, None)
+        self._lazy[key] = function
+
+    def __getitem__(self, key):
+        function = self._lazy.pop(key, None)
+        if function is not None:
+            dict.__setitem__(self, key, function())
+        return dict.__getitem__(self, key)
+
+    def __setitem__(self, key, value) -> None:
+        self._lazy.pop(key, None)
+        dict.__setitem__(self, key, value)
+
+    def __delitem__(self, key) -> None:
+        self._lazy.pop(key, None)
+        dict.__delitem__(self, key)
+
+    def get(self, key, default=None):
+        return self[key] if key in self else default
+
+    def pop(self, key, *default):
+        if key in self:
+            value = self[key]
+            dict.__delitem__(self, key)
+            return value
+        if default:
+            return default[0]
+        raise KeyError(key)
+
+    def update(self, *args, **kwargs) -> None:
+        for key, value in dict(*args, **kwargs).items():
+            self[key] = value
+
+    def values(self):  # type: ignore[override]
+        return [self[key] for key in self]
+
+    def items(self):  # type: ignore[override]
+        return [(key, self[key]) for key in self]
+
+    def materialise(self) -> Dict[str, Tensor]:
+        return dict(self.items())
+
+    def __repr__(self) -> str:
+        return f"LazyOutputs({list(self)})"
 
 
 def compose_views(
@@ -272,13 +343,20 @@ def compose_views(
     encode: Callable[[Tensor], Tensor],
     primary_keys: Sequence[str],
     relight_keys: Mapping[str, Tensor],
-) -> Dict[str, Tensor]:
-    """All outputs the panel recomposes: the views, each primary alone, each relight light."""
-    outputs = relighter.views(stack, coeffs, encode)
+) -> LazyOutputs:
+    """All outputs the panel recomposes, in the order the viewer lists them: the views, each
+    primary alone, each relight light, ``rgb_linear`` (all computed when read)."""
+    views = relighter.views(stack, coeffs, encode)
+    outputs = LazyOutputs()
+    for key in (VIEW_RGB, VIEW_FLUORESCENCE, VIEW_WHITE, VIEW_WHITE_BALANCED):
+        outputs.set_lazy(key, lambda key=key: views[key])
     for index, key in enumerate(primary_keys):
-        outputs[key] = encode(stack[..., index, :])
+        outputs.set_lazy(key, lambda index=index: encode(stack[..., index, :]))
     for key, relight_coeffs in relight_keys.items():
-        outputs[key] = encode(torch.einsum("c,...cd->...d", relight_coeffs.to(stack), stack))
+        outputs.set_lazy(
+            key, lambda relight_coeffs=relight_coeffs: encode(torch.einsum("c,...cd->...d", relight_coeffs.to(stack), stack))
+        )
+    outputs.set_lazy(VIEW_RGB_LINEAR, lambda: views[VIEW_RGB_LINEAR])
     return outputs
 
 
@@ -383,6 +461,7 @@ __all__ = [
     "PrimaryImageCache",
     "Relighter",
     "camera_key",
+    "LazyOutputs",
     "compose_views",
     "weights_version",
 ]
