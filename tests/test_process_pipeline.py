@@ -218,3 +218,15 @@ def test_sync_file_referring_to_missing_frames_fails_with_a_message(lightstage_c
     )
     with pytest.raises(ProcessError, match=r"the sync file refers to 2 frame\(s\) with no image in the capture: frame_042, frame_043"):
         process_lightstage(config)
+
+
+def test_images_missing_from_the_sync_file_fail_unless_allowed(lightstage_capture, tmp_path):
+    capture = lightstage_capture
+    sync = tmp_path / "sync.csv"
+    sync.write_text("\n".join(line for line in capture.sync.read_text().splitlines() if not line.startswith("frame_001")) + "\n")
+    kwargs = dict(images=capture.images, sync=sync, primary_spectra=capture.primary_spectra,
+                  target_spectra=(capture.target_spectra,), poses=capture.poses, holdout_every=0)
+    with pytest.raises(ProcessError, match=r"1 image\(s\) have no row in the sync file: frame_001.png"):
+        process_lightstage(LightStageConfig(output_dir=tmp_path / "a", **kwargs))
+    report = process_lightstage(LightStageConfig(output_dir=tmp_path / "b", allow_unsynced=True, **kwargs))
+    assert report["excluded"] == {"frame_001.png": "no row in the sync file"}
