@@ -220,3 +220,12 @@ def test_views_are_computed_only_when_read(display_relighter):
     torch.testing.assert_close(outputs["rgb_warm"], torch.einsum("c,hwcd->hwd", relight["rgb_warm"], stack))
     everything = dict(outputs.items())
     assert len(encoded) == 8 and all(isinstance(v, torch.Tensor) for v in everything.values())
+
+
+def test_models_with_a_live_panel_still_copy_and_pickle(pipeline):
+    import pickle
+
+    panel = RelightingPanel()
+    panel.attach(pipeline.model)
+    for copied in (copy.deepcopy(panel), pickle.loads(pickle.dumps(panel))):
+        assert isinstance(copied, RelightingPanel) and not copied.live and len(copied.cache) == 0

@@ -112,6 +112,13 @@ class RelightingPanel(ViewerControl):
         self._composed_keys: set = set()
         self._weight_max = 1.0
 
+    def __getstate__(self) -> Dict[str, Any]:
+        """Copies and pickles of a model get a fresh panel (GUI handles and locks do not copy)."""
+        return {"cache_size": self.cache.capacity}
+
+    def __setstate__(self, state: Dict[str, Any]) -> None:
+        self.__init__(state.get("cache_size", 4))  # type: ignore[misc]
+
     # ----------------------------------------------------------------------------------------
     # set-up
 

@@ -87,24 +87,28 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
             page.open(labels=("Max res", "Light"))
             panel = viewer.get_model().relighting_panel
             Page.wait_for(lambda: viewer.viser_server.get_clients(), 30, "the page to connect")
+            start = time.monotonic()
             viewer.control_panel._max_res.value = args.max_res
             set_view_to_training_camera(viewer, args.camera_index, args.fov_scale)
-            if args.light is not None:
+            time.sleep(1.0)
+            # the frame size the viewer renders at its high resolution for this page
+            aspect = next(iter(viewer.viser_server.get_clients().values())).camera.aspect
+            frame_height, frame_width = args.max_res, int(args.max_res * aspect)
+            if frame_width > args.max_res:
+                frame_width, frame_height = args.max_res, int(args.max_res / aspect)
+            size = (frame_width, frame_height)
+            wait_for_frame(panel, page, size, after=start)  # under the white light: a full render
+            start = time.monotonic()
+            if args.light is not None:  # then the light changes: recomposed frames
                 panel.select(source=args.light)
             elif args.led is not None:
                 panel.select(source=SOURCE_LED, led_peak_nm=args.led, led_half_width_nm=args.led_width)
-            time.sleep(1.0)
             for output, path in views:
-                start = time.monotonic()
                 viewer.control_panel._output_render.value = output
-                # the frame size the viewer renders at its high resolution for this page
-                aspect = next(iter(viewer.viser_server.get_clients().values())).camera.aspect
-                frame_height, frame_width = args.max_res, int(args.max_res * aspect)
-                if frame_width > args.max_res:
-                    frame_width, frame_height = args.max_res, int(args.max_res / aspect)
-                wait_for_frame(panel, page, (frame_width, frame_height), after=start)
+                wait_for_frame(panel, page, size, after=start)
+                start = time.monotonic()
                 page.keep(path)
-                print(f"{output}: {path}")
+                print(f"{output}: {path} ({panel.last_frame['kind']})")
 
 
 if __name__ == "__main__":
