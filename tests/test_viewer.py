@@ -167,7 +167,7 @@ def test_a_light_change_recomposes_the_cached_primaries_without_querying_the_fie
     torch.testing.assert_close(relit["depth"], first["depth"])
     # what the panel shows is the model's superposition under the light's coefficients
     with_light = copy.deepcopy(camera)
-    with_light.metadata = {COEFFS_KEY: torch.tensor([light.coeffs], dtype=torch.float32)}
+    with_light.metadata = {COEFFS_KEY: torch.tensor(np.asarray(light.coeffs)[None], dtype=torch.float32)}
     reference = model.get_outputs_for_camera(with_light)  # a camera with a light bypasses the panel
     assert len(field_calls) == 2
     torch.testing.assert_close(relit["rgb_linear"], reference["rgb_linear"].clamp(0, 1), rtol=1e-5, atol=1e-6)
@@ -229,3 +229,113 @@ def test_models_with_a_live_panel_still_copy_and_pickle(pipeline):
     panel.attach(pipeline.model)
     for copied in (copy.deepcopy(panel), pickle.loads(pickle.dumps(panel))):
         assert isinstance(copied, RelightingPanel) and not copied.live and len(copied.cache) == 0
+
+
+class FakeViewer:
+    """What the panel uses of nerfstudio's viewer, around a real viser server (no browser)."""
+
+    def __init__(self, pipeline):
+        import viser
+
+        from fluonerf_ns.viewer.browser import free_port
+
+        self.pipeline = pipeline
+        self.viser_server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+        self.render_statemachines = {}
+
+        class Controls:
+            output_render, split, split_output_render = "rgb", False, "rgb"
+
+        self.control_panel = Controls()
+
+    def get_model(self):
+        return self.pipeline.model
+
+    def set_up_panels(self):
+        """As nerfstudio's viewer does: every ViewerControl found in the pipeline gets ``_setup``."""
+        from nerfstudio.viewer.utils import parse_object
+        from nerfstudio.viewer.viewer_elements import ViewerControl
+
+        controls = [c for _, c in parse_object(self.pipeline, ViewerControl, "Custom Elements")]
+        for control in controls:
+            control._setup(self)
+        return controls
+
+
+def gui_labels(server) -> list:
+    """Labels of the GUI inputs a viser server holds."""
+    return [h._impl.label for h in server.gui._gui_input_handle_from_id.values()]
+
+
+@pytest.fixture
+def fake_viewer():
+    viewers = []
+
+    def make(pipeline):
+        viewers.append(FakeViewer(pipeline))
+        return viewers[-1]
+
+    yield make
+    for viewer in viewers:
+        viewer.viser_server.stop()
+
+
+def test_the_viewer_sets_up_one_panel_with_spectral_controls(pipeline, fake_viewer):
+    viewer = fake_viewer(pipeline)
+    controls = viewer.set_up_panels()
+    panel = pipeline.model.relighting_panel
+    try:
+        assert panel in controls and panel.live
+        labels = gui_labels(viewer.viser_server)
+        for label in ["Light", "LED peak (nm)", "LED half width (nm)", "Colour temperature (K)", "Intensity",
+                      "Same power as white", "Weight C", "Weight M", "Weight Y"]:
+            assert labels.count(label) == 1, label
+        assert "plot" in panel._handles and "note" not in panel._handles
+        panel.select(source=SOURCE_LED, led_peak_nm=600.0)
+        assert panel._handles["source"].value == SOURCE_LED and panel._handles["peak"].value == 600.0
+        np.testing.assert_allclose([h.value for h in panel._weights], np.clip(panel.coeffs(), 0, panel._weight_max), atol=1e-9)
+        outputs = pipeline.model.get_outputs_for_camera(viewer_camera(pipeline))
+        assert panel.last_frame["kind"] == "full render" and "fluorescence" in outputs
+    finally:
+        pipeline.model.relighting_panel = RelightingPanel()
+
+
+def test_models_made_of_fluonerf_members_get_one_panel(tmp_path, fake_viewer):
+    from fluonerf_ns.method_configs.baseline_configs import rgbnerf_cpu_config
+
+    pipeline = make_pipeline(write_tiny_dataset(tmp_path / "scene", num_frames=7), rgbnerf_cpu_config)
+    viewer = fake_viewer(pipeline)
+    viewer.set_up_panels()
+    # the members' own panels never set up, even when called (nerfstudio does not reach them
+    # through the ModuleList today)
+    for member in pipeline.model.members:
+        member.relighting_panel._setup(viewer)
+        assert not member.relighting_panel.live
+    assert pipeline.model.relighting_panel.live
+    assert gui_labels(viewer.viser_server).count("Light") == 1
+    model = pipeline.model.eval()
+    camera = viewer_camera(pipeline)
+    light = model.relighting_panel.set_choice(source="Primary M alone")
+    relit = model.get_outputs_for_camera(camera)
+    stack = model.render_primary_images(camera)
+    expected = compose(stack.permute(1, 2, 0, 3), torch.tensor(light.coeffs, dtype=torch.float32))
+    torch.testing.assert_close(relit["rgb_linear"], expected.clamp(0, 1), rtol=1e-5, atol=1e-6)
+
+
+def test_a_model_without_primary_spectra_gets_weights_and_a_note(tmp_path, fake_viewer):
+    def without_spectra(meta):
+        meta.pop("primary_spectra")
+        meta["frames"][-1]["light"] = [1.0, 1.0, 1.0]
+
+    pipeline = make_pipeline(write_tiny_dataset(tmp_path / "scene", edit=without_spectra))
+    assert pipeline.model.primary_spectra is None
+    viewer = fake_viewer(pipeline)
+    viewer.set_up_panels()
+    panel = pipeline.model.relighting_panel
+    labels = gui_labels(viewer.viser_server)
+    assert "LED peak (nm)" not in labels and "Colour temperature (K)" not in labels
+    assert {"Light", "Weight C", "Weight M", "Weight Y", "Intensity"} <= set(labels)
+    assert "note" in panel._handles and "plot" not in panel._handles
+    assert SOURCE_LED not in panel._handles["source"].options
+    outputs = pipeline.model.get_outputs_for_camera(viewer_camera(pipeline))
+    assert outputs["fluorescence"].shape == outputs["rgb"].shape

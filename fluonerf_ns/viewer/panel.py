@@ -141,9 +141,16 @@ class RelightingPanel(ViewerControl):
         self.live = True
 
     def _setup(self, viewer: "Viewer") -> None:
-        """Called by nerfstudio's viewer once its GUI is built: add the panel."""
+        """Called by nerfstudio's viewer once its GUI is built: add the panel.
+
+        The viewer calls this for every panel it finds in the pipeline; only the viewed model's
+        own panel sets up (models made of FluoNeRF members, e.g. RGB-NeRF, hold more panels).
+        """
+        model = viewer.get_model()
+        if getattr(model, "relighting_panel", None) is not self:
+            return
         super()._setup(viewer)
-        self.attach(viewer.get_model())
+        self.attach(model)
         self._build_gui()
         self._sync_gui()
 
