@@ -291,6 +291,9 @@ def test_the_viewer_sets_up_one_panel_with_spectral_controls(pipeline, fake_view
                       "Same power as white", "Weight C", "Weight M", "Weight Y"]:
             assert labels.count(label) == 1, label
         assert "plot" in panel._handles and "note" not in panel._handles
+        # the evaluation frame's light (the tiny data set's val frame is lit by M) is a preset
+        assert "Test light: M" in panel._handles["source"].options
+        np.testing.assert_allclose(panel.relighter.presets["Test light: M"].coeffs, [0, 1, 0])
         panel.select(source=SOURCE_LED, led_peak_nm=600.0)
         assert panel._handles["source"].value == SOURCE_LED and panel._handles["peak"].value == 600.0
         np.testing.assert_allclose([h.value for h in panel._weights], np.clip(panel.coeffs(), 0, panel._weight_max), atol=1e-9)

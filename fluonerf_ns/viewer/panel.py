@@ -85,6 +85,20 @@ NO_SPECTRA_NOTE = (
 )
 
 
+def evaluation_lights(viewer) -> Dict[str, List[float]]:
+    """The lights of the viewer's evaluation frames (the test split under ``ns-viewer``), name -> coefficients."""
+    dataset = getattr(getattr(getattr(viewer, "pipeline", None), "datamanager", None), "eval_dataset", None)
+    try:
+        names = dataset.metadata["fluonerf"]["light_names"]
+        coeffs = dataset.cameras.metadata[COEFFS_KEY]
+    except (AttributeError, KeyError, TypeError):
+        return {}
+    lights: Dict[str, List[float]] = {}
+    for name, row in zip(names, coeffs.reshape(len(names), -1).tolist()):
+        lights.setdefault(str(name), row)
+    return lights
+
+
 def short_note(note: str, label: str) -> str:
     """A fit warning without the light's name and the numbers the status already shows."""
     if note.startswith(f"{label}: "):
@@ -122,14 +136,15 @@ class RelightingPanel(ViewerControl):
     # ----------------------------------------------------------------------------------------
     # set-up
 
-    def attach(self, model) -> None:
+    def attach(self, model, test_lights: Optional[Dict[str, List[float]]] = None) -> None:
         """Read the model's primaries and lights (without a GUI: tests and the benchmark)."""
         from fluonerf_ns.models.lighting import PRIMARY_STACK, output_name
 
         spectra = None if model.primary_spectra is None else np.asarray(model.primary_spectra, np.float64)
         relight = {name: model.relight_coeffs[i].tolist() for i, name in enumerate(model.relight_names)}
+        test_lights = {k: v for k, v in (test_lights or {}).items() if k not in relight}
         self.relighter = Relighter(
-            model.primary_names, spectra, model.light_fit_config, model.viewing_coeffs.tolist(), relight
+            model.primary_names, spectra, model.light_fit_config, model.viewing_coeffs.tolist(), relight, test_lights
         )
         self._primary_keys = [output_name("primary", name) for name in model.primary_names]
         self._relight_keys = {
@@ -150,7 +165,7 @@ class RelightingPanel(ViewerControl):
         if getattr(model, "relighting_panel", None) is not self:
             return
         super()._setup(viewer)
-        self.attach(model)
+        self.attach(model, evaluation_lights(viewer))
         self._build_gui()
         self._sync_gui()
 

@@ -114,6 +114,7 @@ class Relighter:
         fit_config: how spectral lights are fitted onto the primaries.
         white_coeffs: the viewing light's coefficients (the "white" light).
         relight: the data set's / model's relight lights, name -> coefficients.
+        test_lights: lights of the evaluation frames, name -> coefficients (presets "Test light: …").
     """
 
     def __init__(
@@ -123,6 +124,7 @@ class Relighter:
         fit_config: Optional[LightFitConfig],
         white_coeffs: Sequence[float],
         relight: Optional[Mapping[str, Sequence[float]]] = None,
+        test_lights: Optional[Mapping[str, Sequence[float]]] = None,
     ) -> None:
         self.primary_names = list(primary_names)
         self.num_primaries = len(self.primary_names)
@@ -132,6 +134,9 @@ class Relighter:
         self.fit_config = fit_config or LightFitConfig()
         self.white = np.asarray(white_coeffs, np.float64).reshape(self.num_primaries)
         self.relight = {name: np.asarray(c, np.float64).reshape(self.num_primaries) for name, c in (relight or {}).items()}
+        self.test_lights = {
+            name: np.asarray(c, np.float64).reshape(self.num_primaries) for name, c in (test_lights or {}).items()
+        }
         # radiant power of each primary (sum over the grid); unit power without spectra
         self.primary_power = np.ones(self.num_primaries) if self.spectra is None else self.spectra.sum(axis=1)
         self.white_power = float(self.white @ self.primary_power)
@@ -157,6 +162,8 @@ class Relighter:
             presets[f"Primary {name} alone"] = Preset(f"Primary {name} alone", "coeffs", coeffs=coeffs)
         for name, coeffs in self.relight.items():
             presets[f"Data set: {name}"] = Preset(f"Data set: {name}", "coeffs", coeffs=coeffs)
+        for name, coeffs in self.test_lights.items():
+            presets[f"Test light: {name}"] = Preset(f"Test light: {name}", "coeffs", coeffs=coeffs)
         if self.spectral:
             known = set(illuminant_names())
             for name in PRESET_ILLUMINANTS:
