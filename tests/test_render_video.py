@@ -12,8 +12,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +28,6 @@ from tests.trained_model import train_with_ns_train
 
 SIZE = 16
 EXPOSURE = 0.1  # fitted named lights are ~10x the primaries' power: keep frames unclipped
-BIN = Path(sys.executable).parent
 
 
 def write_grey_scene(root: Path, size: int = SIZE, num_frames: int = 6) -> Path:
@@ -70,11 +67,9 @@ def pipeline(trained):
 
 @pytest.fixture()
 def ffmpeg_env(monkeypatch):
-    """PATH with an ffmpeg (imageio-ffmpeg's) for ns-render's check, here and in subprocesses."""
-    monkeypatch.setenv("PATH", os.environ.get("PATH", ""))  # restored after the test
-    directory = ffmpeg_bin_dir()
-    env = dict(os.environ, CUDA_VISIBLE_DEVICES="", PATH=directory + os.pathsep + os.environ["PATH"])
-    return env
+    """PATH with an ffmpeg (imageio-ffmpeg's) for ns-render's check (restored after the test)."""
+    monkeypatch.setenv("PATH", os.environ.get("PATH", ""))
+    return ffmpeg_bin_dir()
 
 
 def spiral(pipeline, steps: int, radius: float = 0.1):
@@ -162,15 +157,16 @@ def test_side_by_side_and_labels(pipeline, tmp_path):
     assert np.array_equal(image[:, SIZE : 2 * SIZE], image[:, 3 * SIZE :])  # the same depth panel
 
 
-def test_fluonerf_render_cli_writes_decodable_mp4s_per_light(trained, pipeline, tmp_path, ffmpeg_env):
+def test_fluonerf_render_cli_writes_decodable_mp4s_per_light(trained, pipeline, tmp_path, ffmpeg_env, capsys):
+    """The fluonerf-render entry point with a real command line (in process: one nerfstudio import less)."""
+    from fluonerf_ns.render.cli import entrypoint
+
     output = tmp_path / "cli" / "orbit.mp4"
-    command = [
-        str(BIN / "fluonerf-render"), "spiral", "--load-config", str(trained), "--output-path", str(output),
-        "--seconds", "1", "--frame-rate", "4", "--light", "D65", "warm=A", "--exposure", str(EXPOSURE), "--timing",
-    ]
-    result = subprocess.run(command, capture_output=True, text=True, env=ffmpeg_env, timeout=600)
-    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
-    assert "timing: 2 light(s)" in result.stdout
+    entrypoint([
+        "spiral", "--load-config", str(trained), "--output-path", str(output), "--seconds", "1", "--frame-rate", "4",
+        "--light", "D65", "warm=A", "--exposure", str(EXPOSURE), "--timing",
+    ])
+    assert "timing: 2 light(s)" in capsys.readouterr().out
     cameras = spiral(pipeline, steps=4)
     for name, label in (("D65", "D65"), ("A", "warm")):
         frames, fps = read_video(output.with_name(f"orbit_{label}.mp4"))

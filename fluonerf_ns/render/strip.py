@@ -81,7 +81,7 @@ def make_strip(folders: List[Path], frames: int = 8, scale: int = 3, gap: int = 
 
 @dataclass
 class Strip:
-    folders: List[Path]
+    folders: tyro.conf.Positional[List[Path]]
     """Image-sequence folders written by fluonerf-render (--output-format images); one row each."""
     output: Path = Path("strip.png")
     """The PNG to write."""
