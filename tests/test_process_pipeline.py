@@ -230,3 +230,31 @@ def test_images_missing_from_the_sync_file_fail_unless_allowed(lightstage_captur
         process_lightstage(LightStageConfig(output_dir=tmp_path / "a", **kwargs))
     report = process_lightstage(LightStageConfig(output_dir=tmp_path / "b", allow_unsynced=True, **kwargs))
     assert report["excluded"] == {"frame_001.png": "no row in the sync file"}
+
+
+def test_images_of_one_viewpoint_share_one_grey_copy_of_their_sum(tmp_path):
+    from fluonerf_ns.process.images import read_capture, sfm_grey
+    from fluonerf_ns.process.pipeline import LightStageProcessor
+
+    rng = np.random.default_rng(2)
+    rows = ["frame,led,intensity"]
+    for view in range(3):
+        texture = rng.uniform(0.1, 0.4, size=(32, 32, 1))
+        for led, tint in (("uv", [0.01, 0.02, 0.3]), ("red", [0.4, 0.05, 0.01]), ("green", [0.02, 0.5, 0.05])):
+            _png16(tmp_path / "images" / f"v{view}_{led}.png", texture * np.array(tint))
+            rows.append(f"v{view}_{led},{led},1")
+    (tmp_path / "sync.csv").write_text("\n".join(rows) + "\n")
+    config = LightStageConfig(images=tmp_path / "images", sync=tmp_path / "sync.csv", primaries=("uv", "red", "green"),
+                              viewpoint_pattern=r"^(v\d+)_", output_dir=tmp_path / "out")
+    processor = LightStageProcessor(config)
+    processor.validate()
+    processor.out.mkdir(parents=True)
+    processor.collect()
+    processor.load_spectra()
+    processor.precheck()
+    processor.prepare_images()
+    greys = sorted((tmp_path / "out" / "colmap" / "images").iterdir())
+    assert [g.name for g in greys] == ["view00000_v0.png", "view00001_v1.png", "view00002_v2.png"]
+    assert {f.view_id for f in processor.frames} == {"v0", "v1", "v2"}
+    total = sum(read_capture(tmp_path / "images" / f"v1_{led}.png", "linear")[0].astype(np.float64) for led in ("uv", "red", "green"))
+    np.testing.assert_array_equal(cv2.imread(str(greys[1]), cv2.IMREAD_GRAYSCALE), sfm_grey(total, np.ones((32, 32), bool)))

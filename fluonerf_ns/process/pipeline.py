@@ -17,6 +17,7 @@ import fnmatch
 import json
 import math
 import os
+import re
 import shutil
 import time
 from dataclasses import asdict, dataclass, field
@@ -113,6 +114,10 @@ class CaptureConfig:
     """Warn about frames with more clipped pixels than this."""
     poses: Optional[Path] = None
     """Take intrinsics and poses from this nerfstudio transforms.json (matched by file name) instead of running SfM."""
+    viewpoint_pattern: Optional[str] = None
+    """Regular expression whose first group names the viewpoint in an image's file name (e.g. '(v\\d+)_' for
+    v003_led365.png): images of one viewpoint share one pose, found by SfM on the sum of their images (an image
+    under all their lights: registers even views whose single lights show little texture, e.g. UV)."""
     sfm: SfMConfig = field(default_factory=SfMConfig)
     min_registered_fraction: float = 0.75
     """Fail unless SfM registers at least this fraction of the frames."""
@@ -186,6 +191,8 @@ class Frame:
     height: int = 0
     reference: Optional[str] = None
     """Primary name when this is a reference image."""
+    view_id: Optional[str] = None
+    """Viewpoint (--viewpoint-pattern): frames of one viewpoint share a pose."""
     c2w: Optional[np.ndarray] = None
     light: object = None
     light_name: Optional[str] = None
@@ -255,8 +262,27 @@ class Processor:
         for note in self.encoding.notes:
             self.warn(note)
         self.report["encoding"] = asdict(self.encoding)
+        groups: Dict[str, str] = {}
+        pattern = None
+        if config.viewpoint_pattern:
+            try:
+                pattern = re.compile(config.viewpoint_pattern)
+            except re.error as error:
+                raise ProcessError(f"--viewpoint-pattern {config.viewpoint_pattern!r}: {error}") from None
+            if pattern.groups < 1:
+                raise ProcessError(f"--viewpoint-pattern {config.viewpoint_pattern!r} needs a group, e.g. '(v\\d+)_'")
         for index, path in enumerate(paths):
-            self.frames.append(Frame(path.name, path, path, f"{index:05d}_{path.stem}.png"))
+            grey_name = f"{index:05d}_{path.stem}.png"
+            if pattern is not None:
+                match = pattern.search(path.name)
+                if match is None or not match.group(1):
+                    raise ProcessError(f"{path.name}: --viewpoint-pattern {config.viewpoint_pattern!r} finds no viewpoint in it")
+                view = match.group(1)
+                grey_name = groups.setdefault(view, f"view{len(groups):05d}_{safe_name(view)}.png")
+            self.frames.append(Frame(path.name, path, path, grey_name, view_id=view if pattern is not None else None))
+        if pattern is not None:
+            self.report["viewpoints"] = {"count": len(groups), "images": len(paths)}
+            log(f"{len(paths)} images from {len(groups)} viewpoints")
         for primary, path in zip(self.primaries, reference_paths):
             self.references.append(Frame(path.name, path, path, f"ref_{primary}.png", reference=primary))
 
@@ -274,6 +300,7 @@ class Processor:
 
         size = None
         saturation = {}
+        sums: Dict[str, List[np.ndarray]] = {}
         for frame in self.frames + self.references:
             if is_raw(frame.source):
                 linear = read_encoded(frame.source)
@@ -294,7 +321,15 @@ class Processor:
             if frame.saturated_fraction > self.config.warn_saturated_fraction:
                 self.warn(f"{frame.name}: {frame.saturated_fraction:.1%} of the pixels are clipped (masked out in training)")
             if frame.reference is None and self.config.poses is None:
-                cv2.imwrite(str(grey_dir / frame.grey_name), sfm_grey(linear, valid))
+                if frame.grey_name in sums:  # another image of the same viewpoint: add the lights up
+                    sums[frame.grey_name][0] += linear
+                    sums[frame.grey_name][1] &= valid
+                else:
+                    sums[frame.grey_name] = [linear.astype(np.float64), valid.copy()]
+                if self.config.viewpoint_pattern is None:
+                    cv2.imwrite(str(grey_dir / frame.grey_name), sfm_grey(*sums.pop(frame.grey_name)))
+        for grey_name, (total, valid) in sums.items():
+            cv2.imwrite(str(grey_dir / grey_name), sfm_grey(total, valid))
         self.report["saturated_fraction"] = saturation
         self.report["timings_s"]["images"] = time.perf_counter() - started
 
@@ -339,7 +374,7 @@ class Processor:
         from fluonerf_ns.process.sfm import run_sfm
 
         started = time.perf_counter()
-        names = [f.grey_name for f in self.frames] + self.sfm_extra_images()
+        names = list(dict.fromkeys(f.grey_name for f in self.frames)) + self.sfm_extra_images()
         log(f"structure from motion on {len(names)} images ...")
         result = run_sfm(self.out / "colmap" / "images", names, self.out / "colmap", config.sfm.options())
         self.sfm = result
@@ -512,6 +547,8 @@ class Processor:
             entry = {"file_path": self.file_path(frame), "transform_matrix": np.asarray(frame.c2w).tolist(), "light": frame.light}
             if frame.light_name:
                 entry["light_name"] = frame.light_name
+            if frame.view_id:
+                entry["view_id"] = frame.view_id
             frames_json.append(entry)
         data["frames"] = frames_json
         if self.config.poses is None:
@@ -551,8 +588,6 @@ class Processor:
 
 
 def safe_name(name: str) -> str:
-    import re
-
     return re.sub(r"[^A-Za-z0-9_.+-]", "_", name)
 
 
