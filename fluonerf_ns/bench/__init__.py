@@ -1,0 +1,1 @@
+"""``fluonerf-bench``: methods × generated scenes at fixed iteration budgets, error versus time."""

@@ -1,0 +1,221 @@
+"""What each preset of ``fluonerf-bench`` generates and trains.
+
+A preset is a list of generated scenes and a list of runs (method × scene × training set) with
+their iteration budgets. The methods' training sets follow the paper (Tables 1 and 4): fluonerf
+on the primaries (C, M, Y / 12 LEDs), W-NeRF on the white light (display W / three LEDs on at
+once), RGB-NeRF on R, G, B (one of the three LEDs), every one with the same number of images;
+``fluonerf@3`` is fluonerf on the RGB-NeRF images (shared density, the three LEDs as primaries),
+the 3-primary side of the 12-versus-3 comparison.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Dict, List, Optional, Tuple
+
+TRANSFORMS = {
+    "primaries": "transforms.json",
+    "white": "transforms_wnerf.json",
+    "rgb": "transforms_rgbnerf.json",
+}
+
+
+@dataclass(frozen=True)
+class SceneSpec:
+    """One generated data set (``fluonerf-synth`` with --baselines)."""
+
+    key: str
+    scene: str
+    rig: str
+    resolution: int
+    num_train_views: int
+    num_test_views: int
+    seed: int = 0
+    led_peaks_nm: Optional[Tuple[float, ...]] = None
+    samples_per_side: int = 2
+
+    @property
+    def fluorescent(self) -> bool:
+        return self.scene != "woodwork"
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One training run: a method on one training set of a scene, for ``iterations``."""
+
+    scene: str
+    method: str
+    """A registered method name (fluonerf-cpu, fluonerf-wnerf-cpu, ...)."""
+    training_set: str
+    """'primaries', 'white' or 'rgb' (see TRANSFORMS)."""
+    iterations: int
+    label: str = ""
+    """Short name in tables (default: from the method and training set)."""
+
+    @property
+    def name(self) -> str:
+        return self.label or default_label(self.method, self.training_set)
+
+    @property
+    def key(self) -> str:
+        return f"{self.scene}/{self.name}"
+
+
+def default_label(method: str, training_set: str) -> str:
+    label = method.replace("fluonerf-", "") if method != "fluonerf" and method.startswith("fluonerf-") else method
+    if label in ("cpu", "vanilla"):
+        label = f"fluonerf-{label}"
+    if method.startswith("fluonerf") and not any(b in method for b in ("wnerf", "rgbnerf")) and training_set == "rgb":
+        label += "@3"
+    return label
+
+
+def backbone_of(method: str) -> str:
+    """'cpu', 'vanilla' or 'fast' (the default fluonerf config)."""
+    if method.endswith("-cpu"):
+        return "cpu"
+    if method.endswith("-vanilla"):
+        return "vanilla"
+    return "fast"
+
+
+def method_family(method: str) -> str:
+    """'fluonerf', 'wnerf' or 'rgbnerf'."""
+    return "wnerf" if "wnerf" in method else "rgbnerf" if "rgbnerf" in method else "fluonerf"
+
+
+@dataclass
+class Preset:
+    name: str
+    description: str
+    scenes: List[SceneSpec]
+    runs: List[RunSpec]
+    rays_per_batch: int
+    eval_fractions: Tuple[float, ...] = (0.25, 0.5, 1.0)
+    slices: int = 20
+    """Every run advances by 1/slices of its budget in turn (interleaving)."""
+    threads: int = 1
+    device: str = "cpu"
+    expected_minutes: str = ""
+
+    def scene(self, key: str) -> SceneSpec:
+        return next(s for s in self.scenes if s.key == key)
+
+
+def _comparison_runs(scene: str, backbone: str, iterations: int, fluorescent: bool, lightstage: bool) -> List[RunSpec]:
+    suffix = "" if backbone == "fast" else f"-{backbone}"
+    ours = "fluonerf" + suffix
+    runs = [RunSpec(scene, ours, "primaries", iterations), RunSpec(scene, f"fluonerf-wnerf{suffix}", "white", iterations)]
+    if fluorescent:
+        runs.append(RunSpec(scene, f"fluonerf-rgbnerf{suffix}", "rgb", iterations))
+    if lightstage:
+        runs.append(RunSpec(scene, ours, "rgb", iterations))
+    return runs
+
+
+def _display(scene: str, resolution: int, train: int, test: int) -> SceneSpec:
+    return SceneSpec(f"{scene}-display", scene, "display", resolution, train, test)
+
+
+def _stage(scene: str, resolution: int, train: int, test: int) -> SceneSpec:
+    return SceneSpec(f"{scene}-lightstage", scene, "lightstage", resolution, train, test)
+
+
+def quick() -> Preset:
+    scenes = [_display("pumpkin", 32, 30, 2), _display("woodwork", 32, 30, 2), _stage("pumpkin", 32, 36, 2)]
+    its = 240
+    runs = (
+        _comparison_runs("pumpkin-display", "cpu", its, True, False)
+        + [RunSpec("pumpkin-display", "fluonerf-vanilla", "primaries", 12)]
+        + _comparison_runs("woodwork-display", "cpu", its, False, False)
+        + _comparison_runs("pumpkin-lightstage", "cpu", its, True, True)
+    )
+    return Preset(
+        "quick",
+        "32 px scenes, 240 iterations of the CPU configs at 256 rays (vanilla: 12 iterations); ~5 min on 2 free cores",
+        scenes,
+        runs,
+        rays_per_batch=256,
+        eval_fractions=(0.25, 0.5, 1.0),
+        slices=12,
+        expected_minutes="10",
+    )
+
+
+def default() -> Preset:
+    scenes = [
+        _display("pumpkin", 32, 60, 2),
+        _display("cube-and-ball", 32, 60, 2),
+        _display("woodwork", 32, 60, 2),
+        _stage("pumpkin", 32, 60, 2),
+    ]
+    its = 2000
+    runs = (
+        _comparison_runs("pumpkin-display", "cpu", its, True, False)
+        + [RunSpec("pumpkin-display", "fluonerf-vanilla", "primaries", 100)]
+        + _comparison_runs("cube-and-ball-display", "cpu", its, True, False)
+        + _comparison_runs("woodwork-display", "cpu", its, False, False)
+        + _comparison_runs("pumpkin-lightstage", "cpu", its, True, True)
+    )
+    return Preset(
+        "default",
+        "32 px scenes of 60 training images, 2000 iterations of the CPU configs at 256 rays (vanilla: 100); "
+        "~40 min on 2 free cores",
+        scenes,
+        runs,
+        rays_per_batch=256,
+        eval_fractions=(0.1, 0.25, 0.5, 1.0),
+        slices=20,
+        expected_minutes="40",
+    )
+
+
+def gpu() -> Preset:
+    scenes = [
+        _display("pumpkin", 128, 120, 4),
+        _display("cube-and-ball", 128, 120, 4),
+        _display("brighteners", 128, 120, 4),
+        _display("woodwork", 128, 120, 4),
+        _stage("pumpkin", 128, 150, 4),
+        _stage("cube-and-ball", 128, 150, 4),
+    ]
+    runs: List[RunSpec] = []
+    for scene in scenes:
+        runs += _comparison_runs(scene.key, "fast", 10000, scene.fluorescent, scene.rig == "lightstage")
+    runs.append(RunSpec("pumpkin-display", "fluonerf-vanilla", "primaries", 10000))
+    return Preset(
+        "gpu",
+        "128 px scenes as in the paper's protocol (120 / 150 training images), fast configs 10k iterations at 4096 rays",
+        scenes,
+        runs,
+        rays_per_batch=4096,
+        eval_fractions=(0.1, 0.25, 0.5, 1.0),
+        slices=20,
+        threads=0,
+        device="cuda",
+        expected_minutes="a few hours on one GPU",
+    )
+
+
+def paper() -> Preset:
+    base = gpu()
+    runs: List[RunSpec] = []
+    for scene in base.scenes:
+        runs += _comparison_runs(scene.key, "vanilla", 80000, scene.fluorescent, scene.rig == "lightstage")
+    return replace(
+        base,
+        name="paper",
+        description="the paper's network and schedule: vanilla configs, 80k iterations at 2048 rays",
+        runs=runs,
+        rays_per_batch=2048,
+        expected_minutes="days on one GPU",
+    )
+
+
+PRESETS = {"quick": quick, "default": default, "gpu": gpu, "paper": paper}
+
+
+def get_preset(name: str) -> Preset:
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; presets: {', '.join(PRESETS)}")
+    return PRESETS[name]()

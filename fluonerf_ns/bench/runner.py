@@ -1,0 +1,157 @@
+"""Train nerfstudio methods in this process, in slices, so that several runs can be interleaved.
+
+A ``TrainingRun`` sets up a method's pipeline, optimizers and callbacks exactly as
+``nerfstudio.engine.trainer.Trainer.setup`` does (without viewer or event writers) and then
+steps it with nerfstudio's own ``Trainer.train_iteration``. The bench advances every run of a
+preset by the same fraction of its budget in turn, so a slow-down of the shared machine hits
+every method alike; only training is timed (wall clock and process CPU time), never evaluation.
+The runs write nerfstudio's config.yml and a final checkpoint, so ``ns-eval`` loads them.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import io
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Dict, List, Optional
+
+import torch
+
+from nerfstudio.engine.callbacks import TrainingCallbackAttributes, TrainingCallbackLocation
+from nerfstudio.engine.schedulers import ExponentialDecaySchedulerConfig
+from nerfstudio.engine.trainer import Trainer, TrainerConfig
+
+
+@contextlib.contextmanager
+def quiet():
+    """Silence nerfstudio's console output (config prints, 'Saving checkpoints to ...')."""
+    from nerfstudio.utils.rich_utils import CONSOLE
+
+    previous = CONSOLE.quiet
+    CONSOLE.quiet = True
+    try:
+        with contextlib.redirect_stdout(io.StringIO()):
+            yield
+    finally:
+        CONSOLE.quiet = previous
+
+
+def prepare_config(
+    base: TrainerConfig,
+    data: Path,
+    output_dir: Path,
+    experiment: str,
+    run_name: str,
+    iterations: int,
+    rays_per_batch: Optional[int],
+    device: str = "cpu",
+    seed: int = 42,
+    schedule_to_budget: bool = True,
+) -> TrainerConfig:
+    """A copy of a method's TrainerConfig set up for one bench run."""
+    config = copy.deepcopy(base)
+    config.data = Path(data)
+    config.pipeline.datamanager.data = Path(data)
+    config.output_dir = Path(output_dir)
+    config.experiment_name = experiment
+    config.timestamp = run_name
+    config.max_num_iterations = iterations
+    config.steps_per_save = iterations
+    config.vis = "tensorboard"
+    config.machine.device_type = device
+    config.machine.seed = seed
+    if device == "cpu":
+        config.mixed_precision = False
+    if rays_per_batch:
+        config.pipeline.datamanager.train_num_rays_per_batch = rays_per_batch
+    if schedule_to_budget:
+        # each budget is a complete learning-rate schedule (the configs decay over their default length)
+        for optimizer in config.optimizers.values():
+            scheduler = optimizer.get("scheduler")
+            if isinstance(scheduler, ExponentialDecaySchedulerConfig):
+                scheduler.max_steps = iterations
+    return config
+
+
+@dataclass
+class TrainingRun:
+    """One method on one data set, trained step by step in this process."""
+
+    label: str
+    config: TrainerConfig
+    step: int = 0
+    train_wall_s: float = 0.0
+    train_cpu_s: float = 0.0
+    losses: List[float] = field(default_factory=list)
+    setup_wall_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        started = time.perf_counter()
+        torch.manual_seed(self.config.machine.seed)
+        with quiet():
+            self.config.save_config()
+            self.trainer = Trainer(self.config)
+            trainer = self.trainer
+            trainer.pipeline = self.config.pipeline.setup(
+                device=trainer.device, test_mode="test", world_size=1, local_rank=0, grad_scaler=trainer.grad_scaler
+            )
+            trainer.optimizers = trainer.setup_optimizers()
+            trainer.callbacks = trainer.pipeline.get_training_callbacks(
+                TrainingCallbackAttributes(
+                    optimizers=trainer.optimizers, grad_scaler=trainer.grad_scaler, pipeline=trainer.pipeline, trainer=trainer
+                )
+            )
+            datamanager = trainer.pipeline.datamanager
+            if hasattr(datamanager, "train_dataparser_outputs"):
+                datamanager.train_dataparser_outputs.save_dataparser_transform(self.config.get_base_dir() / "dataparser_transforms.json")
+        self.setup_wall_s = time.perf_counter() - started
+
+    @property
+    def pipeline(self):
+        return self.trainer.pipeline
+
+    @property
+    def budget(self) -> int:
+        return self.config.max_num_iterations
+
+    @property
+    def done(self) -> bool:
+        return self.step >= self.budget
+
+    def train(self, num_steps: int) -> None:
+        """Advance by up to ``num_steps`` iterations (never past the budget), timing only them."""
+        trainer = self.trainer
+        end = min(self.step + num_steps, self.budget)
+        if end <= self.step:
+            return
+        wall, cpu = time.perf_counter(), time.process_time()
+        for step in range(self.step, end):
+            trainer.step = step
+            trainer.pipeline.train()
+            for callback in trainer.callbacks:
+                callback.run_callback_at_location(step, location=TrainingCallbackLocation.BEFORE_TRAIN_ITERATION)
+            loss, _, _ = trainer.train_iteration(step)
+            for callback in trainer.callbacks:
+                callback.run_callback_at_location(step, location=TrainingCallbackLocation.AFTER_TRAIN_ITERATION)
+        self.losses.append(float(loss))
+        self.train_wall_s += time.perf_counter() - wall
+        self.train_cpu_s += time.process_time() - cpu
+        self.step = end
+
+    def save(self) -> Path:
+        """Write nerfstudio's checkpoint of the current step (ns-eval loads the latest)."""
+        with quiet():
+            self.trainer.save_checkpoint(max(self.step - 1, 0))
+        return self.config.get_base_dir() / "config.yml"
+
+    def timing(self) -> Dict[str, float]:
+        return {
+            "step": self.step,
+            "train_wall_s": self.train_wall_s,
+            "train_cpu_s": self.train_cpu_s,
+            "setup_wall_s": self.setup_wall_s,
+            "loss": self.losses[-1] if self.losses else float("nan"),
+        }
