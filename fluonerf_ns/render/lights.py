@@ -21,7 +21,7 @@ Between two keyframes a light is interpolated:
 
 - two lights of the same parametric family (``led:<peak>[:<width>]``, ``blackbody:<K>``): the
   parameters (peak and width, or temperature) and the power factor are interpolated linearly,
-  so ``led:380`` → ``led:700`` sweeps a narrow band across the spectrum rather than cross-fading
+  so ``led:380`` -> ``led:700`` sweeps a narrow band across the spectrum rather than cross-fading
   two LEDs;
 - two other spectra: the spectra are interpolated linearly;
 - otherwise (a coefficient light at either end): the coefficients are interpolated linearly.
@@ -168,7 +168,7 @@ def parametric(family: str, params: Sequence[float], scale: float = 1.0, label: 
     except UnknownLightError as error:
         raise LightSpecError(str(error)) from None
     if scale != 1.0:
-        text += f" ×{scale:.3g}"
+        text += f" x{scale:.3g}"
     return Light(text=text, spectrum=spectrum * scale, family=family, params=tuple(params), scale=scale, label=label)
 
 
@@ -194,7 +194,7 @@ def _named(name: str, context: LightContext, where: str, scale: float, label: Op
             f"or {context.num_primaries} comma-separated coefficients"
         ) from None
     _need_spectra(context, name, where)
-    text = name + (f" ×{scale:.3g}" if scale != 1.0 else "")
+    text = name + (f" x{scale:.3g}" if scale != 1.0 else "")
     return Light(text=text, spectrum=spectrum * scale, scale=scale, label=label)
 
 
@@ -216,7 +216,7 @@ def _from_csv(path_text: str, column: Optional[str], base_dir: Path, context: Li
     if column not in names:
         raise LightSpecError(f"{where}: {path} has no column {column!r} (columns: {names})")
     _need_spectra(context, f"{path_text}:{column}", where)
-    text = (column if len(names) > 1 or column != path.stem else path.stem) + (f" ×{scale:.3g}" if scale != 1.0 else "")
+    text = (column if len(names) > 1 or column != path.stem else path.stem) + (f" x{scale:.3g}" if scale != 1.0 else "")
     return Light(text=text, spectrum=spectra[names.index(column)] * scale, scale=scale, label=label)
 
 
@@ -261,7 +261,7 @@ def parse_light(spec: Any, context: LightContext, base_dir: Path = Path("."), wh
     if text in context.primary_names:
         coeffs = np.zeros(context.num_primaries)
         coeffs[context.primary_names.index(text)] = scale
-        return Light(text=text + (f" ×{scale:.3g}" if scale != 1.0 else ""), coeffs=coeffs, label=label)
+        return Light(text=text + (f" x{scale:.3g}" if scale != 1.0 else ""), coeffs=coeffs, label=label)
     if text.startswith("illuminant:"):
         return _named(text[len("illuminant:"):], context, where, scale, label)
     lowered = text.lower()
@@ -296,11 +296,11 @@ def interpolate(a: Light, b: Light, weight: float, context: LightContext) -> Lig
         return parametric(a.family, params, (1 - weight) * a.scale + weight * b.scale)
     if a.is_spectral and b.is_spectral:
         return Light(
-            text=f"{a.text} → {b.text} {weight:.0%}",
+            text=f"{a.text} -> {b.text} {weight:.0%}",
             spectrum=(1 - weight) * a.spectrum + weight * b.spectrum,
         )
     coeffs = (1 - weight) * fit_coeffs(a, context)[0] + weight * fit_coeffs(b, context)[0]
-    return Light(text=f"{a.text} → {b.text} {weight:.0%}", coeffs=coeffs)
+    return Light(text=f"{a.text} -> {b.text} {weight:.0%}", coeffs=coeffs)
 
 
 @dataclass(frozen=True)
