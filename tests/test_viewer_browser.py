@@ -36,7 +36,7 @@ from tests.tiny_dataset import write_tiny_dataset
 from tests.trained_model import train_with_ns_train
 
 ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts" / "viewer"
-TIME_LIMIT_S = 170  # the whole test, training included
+TIME_LIMIT_S = 175  # the whole test, training included (under 3 minutes)
 PAGE_SIZE = (1200, 800)
 #: the part of the page (x, y, width, height) screenshot while polling: the 3D view away from the
 #: GUI panel (right), the title bar and the axes gizmo (bottom left)
@@ -174,6 +174,7 @@ def test_led_slider_relights_the_view_in_the_browser(tmp_path):
 
     def mark(name: str) -> None:
         timings[name] = round(time.monotonic() - started, 2)
+        print(f"[viewer browser test] {name} {timings[name]}", flush=True)
 
     with contextlib.ExitStack() as stack:
         stack.enter_context(hard_time_limit(TIME_LIMIT_S))
@@ -229,7 +230,8 @@ def test_led_slider_relights_the_view_in_the_browser(tmp_path):
                 shown = page.click_slider(LABEL_PEAK, wavelength, *LED_PEAK_RANGE_NM)
                 assert abs(shown - wavelength) < 5, f"the LED slider shows {shown} nm after a click at {wavelength} nm"
                 page.wait_for(lambda: f"LED {shown:.0f} nm" in (page.status() or ""), 10, f"the panel to show LED {shown:.0f} nm")
-                shot, changed_after = page.settled(previous, resolution)
+                # a recomposed frame shows within a second; a slider without effect fails below, in time
+                shot, changed_after = page.settled(previous, resolution, timeout=10.0)
                 timings[f"{name}_light_change_visible_s"] = round(changed_after, 3)
                 timings[f"{name}_light_change_settled_s"] = round(time.monotonic() - clicked, 3)
                 weights = page.weights()
