@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -10,7 +11,8 @@ from fluonerf_ns.eval.oracle import oracle_by_fit
 from fluonerf_ns.synth.config import SynthConfig
 from fluonerf_ns.synth.generate import generate
 
-BISPECTRAL_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "bispectral"
+SHARED = Path(os.environ.get("FLUONERF_SHARED_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data"))
+BISPECTRAL_DIR = SHARED / "bispectral"
 
 
 @pytest.fixture(scope="module")
