@@ -80,10 +80,14 @@ def finding_1(results: Dict) -> Dict:
             if ours is None or wnerf is None:
                 continue
             gaps = _gaps(final(ours), final(wnerf))
+            ceiling = results["references"].get(scene, {}).get("oracle_white_balance", {})
             rows.append(
                 {
                     "scene": scene,
                     "backbone": backbone,
+                    "wb_ceiling_short_db": _mean([_value(ceiling, l) for l in short]),
+                    "wb_ceiling_long_db": _mean([_value(ceiling, l) for l in long if np.isfinite(_value(ceiling, l))]),
+                    "wb_ceiling_fluorescent_db": _mean([_value(ceiling, l, "psnr_fluorescent") for l in ceiling if l != "all"]),
                     "gap_all_db": gaps.get("all", float("nan")),
                     "gap_short_db": _mean([gaps.get(l, float("nan")) for l in short]),
                     "gap_long_db": _mean([gaps.get(l, float("nan")) for l in long]),
@@ -102,7 +106,10 @@ def finding_1(results: Dict) -> Dict:
     summary = "; ".join(
         f"{r['scene']} ({r['backbone']}): PSNR gain {_fmt(r['gap_all_db'])} dB overall, "
         f"{_fmt(r['gap_short_db'])} dB under {'/'.join(r['short_lights'])} vs {_fmt(r['gap_long_db'])} dB under "
-        f"{'/'.join(r['long_lights'])}, {_fmt(r['gap_fluorescent_db'])} dB on fluorescent pixels"
+        f"{'/'.join(r['long_lights'])}, {_fmt(r['gap_fluorescent_db'])} dB on fluorescent pixels "
+        f"(white balance of the exact white image: {r['wb_ceiling_short_db']:.1f} dB under the short-wavelength lights, "
+        f"{r['wb_ceiling_long_db']:.1f} dB under the others, {r['wb_ceiling_fluorescent_db']:.1f} dB on fluorescent pixels; "
+        f"lights where it is exact left out)"
         for r in rows
     )
     return {"finding": 1, "verdict": verdict, "summary": summary, "rows": rows}
@@ -233,7 +240,9 @@ def finding_4(results: Dict) -> Dict:
                     "gap_all_db": gaps["all"],
                     "gap_delta_e": _value(final(wnerf), "all", "delta_e2000") - _value(final(ours), "all", "delta_e2000"),
                     "per_light_db": gaps,
-                    "oracle_white_balance_psnr": _value(results["references"].get(scene, {}).get("oracle_white_balance", {}), "all"),
+                    "oracle_white_balance_psnr": _mean(
+                        [v.get("psnr", float("nan")) for l, v in results["references"].get(scene, {}).get("oracle_white_balance", {}).items() if l != "all"]
+                    ),
                 }
             )
     if not rows:
@@ -241,7 +250,7 @@ def finding_4(results: Dict) -> Dict:
     verdict = "supported" if all(r["gap_all_db"] >= -TIE_DB for r in rows) else "not supported"
     summary = "; ".join(
         f"{r['scene']} ({r['backbone']}): PSNR {_fmt(r['gap_all_db'])} dB, ΔE2000 better by {_fmt(r['gap_delta_e'])}; "
-        f"white balance of the exact white image reaches {r['oracle_white_balance_psnr']:.1f} dB"
+        f"white balance of the exact white image reaches {r['oracle_white_balance_psnr']:.1f} dB (mean over the lights where it is not exact)"
         for r in rows
     )
     return {"finding": 4, "verdict": verdict, "summary": summary, "rows": rows}

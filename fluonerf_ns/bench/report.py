@@ -206,8 +206,11 @@ def plot_error_vs_time(results: Dict, path: Path, clock: str = "train_wall_s") -
             axis.plot(times[1:], psnrs[1:], marker=marker, color=colour, label=f"{run['name']} ({run['curve'][-1]['step']} it)")
         refs = results["references"].get(scene, {})
         wb = refs.get("oracle_white_balance", {}).get("all", {}).get("psnr")
-        if wb is not None and np.isfinite(wb):
-            axis.axhline(wb, color="tab:orange", linestyle=":", linewidth=1, label="white-balance ceiling")
+        top = max((p["summary"]["all"]["psnr"] for r in results["runs"].values() if r["scene"] == scene for p in r["curve"]), default=0.0)
+        if wb is not None and np.isfinite(wb) and wb < top + 6.0:
+            axis.axhline(wb, color="tab:orange", linestyle=":", linewidth=1, label=f"white-balance ceiling {wb:.1f} dB")
+        elif wb is not None:
+            axis.plot([], [], " ", label=f"white-balance ceiling {_num(wb, 1)} dB (off the axis)")
         axis.set_xscale("log")
         axis.set_xlabel("training time, s (wall clock, log)" if clock == "train_wall_s" else "training CPU time, s (log)")
         axis.set_ylabel("PSNR, dB (all test lights)")
