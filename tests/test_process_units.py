@@ -25,6 +25,7 @@ from fluonerf_ns.process.images import (
 )
 from fluonerf_ns.process.lightstage import read_spectrometer_csv, read_sync_csv
 from fluonerf_ns.process.poses import (
+    canonical_rotation,
     colmap_to_nerfstudio,
     colmap_world_to_nerfstudio,
     nerfstudio_to_colmap,
@@ -95,6 +96,26 @@ def test_pose_errors_are_zero_for_a_similar_copy_and_see_a_rotation():
     angle = np.radians(2.0)
     tilted[0][:3, :3] = tilted[0][:3, :3] @ np.array([[1, 0, 0], [0, np.cos(angle), -np.sin(angle)], [0, np.sin(angle), np.cos(angle)]])
     assert pose_errors(tilted, true)["rotation_error_deg"]["max"] == pytest.approx(2.0, abs=1e-6)
+
+
+def test_canonical_world_does_not_depend_on_the_sfm_frame():
+    """Whatever the SfM world's rotation, the canonical world is the same: z up, x along the cameras' arc."""
+    from fluonerf_ns.synth.cameras import look_at
+
+    rng = np.random.default_rng(12)
+    cameras = []
+    for azimuth in np.radians(np.linspace(-60, 60, 9)):
+        eye = 2.0 * np.array([np.sin(azimuth) * 0.9, -np.cos(azimuth) * 0.9, 0.45])
+        cameras.append(look_at(eye, [0.0, 0.0, 0.2]))
+    cameras = np.array(cameras)
+    rotation = _random_rotation(rng)
+    moved = cameras.copy()
+    moved[:, :3, :] = np.einsum("ij,njk->nik", rotation, cameras[:, :3, :])
+    r_original, r_moved = canonical_rotation(cameras), canonical_rotation(moved)
+    np.testing.assert_allclose(r_moved @ rotation, r_original, atol=1e-9)
+    # for this arc in front of the scene: x along the arc, cameras looking along +y
+    assert abs(r_original[0] @ np.array([1.0, 0.0, 0.0])) > 0.99
+    assert (r_original @ -cameras[:, :3, 2].mean(axis=0))[1] > 0
 
 
 # ---------------------------------------------------------------------------------------------
@@ -181,7 +202,6 @@ def test_no_patch_and_bad_boxes_fail_with_messages(tmp_path):
 
 def test_patch_transfer_lands_on_the_projected_plane_points():
     """Pixels cast onto the plane from one camera and projected into another agree with direct projection."""
-    rng = np.random.default_rng(7)
     K = np.array([[300.0, 0, 64.0], [0, 300.0, 64.0], [0, 0, 1.0]])
     dist = np.array([-0.05, 0.01, 0.001, -0.0005])
     plane = cal.PatchPlane(np.array([0.0, 0.0, 1.0]), 0.0, 10, 10, 0, 0.0)

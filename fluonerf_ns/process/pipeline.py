@@ -41,7 +41,7 @@ from fluonerf_ns.process.images import (
     superposition_check,
 )
 from fluonerf_ns.process.lightstage import SyncTable, read_spectrometer_csv, read_sync_csv
-from fluonerf_ns.process.poses import APPLIED_TRANSFORM, colmap_to_nerfstudio, colmap_world_to_nerfstudio, nerfstudio_to_colmap
+from fluonerf_ns.process.poses import APPLIED_TRANSFORM, canonical_rotation, colmap_to_nerfstudio, colmap_world_to_nerfstudio
 from fluonerf_ns.spectra.lights import write_spectra_csv
 
 REFERENCE_GREY_NAME = "reference_sum.png"
@@ -119,6 +119,9 @@ class CaptureConfig:
     v003_led365.png): images of one viewpoint share one pose, found by SfM on the sum of their images (an image
     under all their lights: registers even views whose single lights show little texture, e.g. UV)."""
     sfm: SfMConfig = field(default_factory=SfMConfig)
+    world: Literal["canonical", "colmap"] = "canonical"
+    """Orientation of the SfM world: 'canonical' = z along the cameras' mean up, x along their largest horizontal
+    spread (nerfstudio's scaling depends on it); 'colmap' = COLMAP's, re-oriented as nerfstudio's colmap_to_json does."""
     min_registered_fraction: float = 0.75
     """Fail unless SfM registers at least this fraction of the frames."""
     min_registered: int = 3
@@ -214,6 +217,7 @@ class Processor:
         self.primary_spectra: Optional[np.ndarray] = None
         self.relight: Dict[str, object] = {}
         self.targets: Dict[str, np.ndarray] = {}
+        self.world_rotation = np.eye(3)
 
     # -- helpers
     def warn(self, message: str) -> None:
@@ -414,6 +418,11 @@ class Processor:
         for frame in self.frames:
             if frame.c2w is None:
                 self.exclude(frame, "not registered by structure from motion")
+        self.world_rotation = np.eye(3)
+        if config.world == "canonical":
+            self.world_rotation = canonical_rotation([f.c2w for f in registered])
+            for frame in registered:
+                frame.c2w = self.to_world(frame.c2w)
         self.write_point_cloud(result.points_xyz)
 
     def poses_from_file(self, path: Path) -> None:
@@ -440,8 +449,18 @@ class Processor:
         if "applied_transform" in meta:
             self.report["poses"]["applied_transform"] = meta["applied_transform"]
 
+    def to_world(self, c2w: np.ndarray) -> np.ndarray:
+        """A camera-to-world from nerfstudio's re-oriented COLMAP world into the data set's world (--world)."""
+        out = np.array(c2w, float)
+        out[:3, :] = self.world_rotation @ out[:3, :]
+        return out
+
+    def applied_transform(self) -> np.ndarray:
+        """[3, 4] from COLMAP's world to the data set's (nerfstudio's applied_transform)."""
+        return self.world_rotation @ APPLIED_TRANSFORM
+
     def write_point_cloud(self, points_colmap: np.ndarray) -> None:
-        points = colmap_world_to_nerfstudio(points_colmap)
+        points = colmap_world_to_nerfstudio(points_colmap) @ self.world_rotation.T
         with open(self.out / "sparse_pc.ply", "w") as handle:
             handle.write(
                 f"ply\nformat ascii 1.0\nelement vertex {len(points)}\nproperty float x\nproperty float y\n"
@@ -552,7 +571,7 @@ class Processor:
             frames_json.append(entry)
         data["frames"] = frames_json
         if self.config.poses is None:
-            data["applied_transform"] = APPLIED_TRANSFORM.tolist()
+            data["applied_transform"] = self.applied_transform().tolist()
             data["ply_file_path"] = "sparse_pc.ply"
         elif "applied_transform" in self.report.get("poses", {}):
             data["applied_transform"] = self.report["poses"]["applied_transform"]
@@ -690,7 +709,7 @@ class DisplayProcessor(Processor):
                 self.warn("the reference view was not registered: the reference images get no pose and are not trained on")
             else:
                 for reference in self.references:
-                    reference.c2w = colmap_to_nerfstudio(w2c)
+                    reference.c2w = self.to_world(colmap_to_nerfstudio(w2c))
 
     def solve_lights(self) -> None:
         config = self.config

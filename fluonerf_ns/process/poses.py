@@ -100,3 +100,33 @@ def pose_errors(estimated_c2w: Sequence[np.ndarray], true_c2w: Sequence[np.ndarr
         "per_camera_rotation_deg": angles.tolist(),
         "per_camera_position": position.tolist(),
     }
+
+
+def canonical_rotation(camera_to_worlds: Sequence[np.ndarray]) -> np.ndarray:
+    """A rotation of the world putting z along the cameras' mean up and x along their largest horizontal spread.
+
+    SfM's world is oriented arbitrarily. nerfstudio re-orients only the up direction and then scales
+    by the largest absolute camera coordinate, which depends on the rotation about that axis (by up
+    to √2), so the same capture could land more or less of the scene in the contracted region.
+    This fixes that rotation: x along the principal horizontal axis of the camera centres, its sign
+    such that the cameras look along +y on average (as the generator's and most rigs' do).
+    Cameras are [4, 4] camera-to-world, OpenGL axes.
+    """
+    c2w = np.asarray(camera_to_worlds, float)
+    up = c2w[:, :3, 1].mean(axis=0)
+    if np.linalg.norm(up) < 1e-9:
+        return np.eye(3)
+    z = up / np.linalg.norm(up)
+    centres = c2w[:, :3, 3] - c2w[:, :3, 3].mean(axis=0)
+    horizontal = centres - np.outer(centres @ z, z)
+    if len(c2w) >= 2 and np.linalg.norm(horizontal) > 1e-12:
+        _, _, vt = np.linalg.svd(horizontal, full_matrices=False)
+        x = vt[0] - (vt[0] @ z) * z
+    else:
+        x = np.cross([0.0, 1.0, 0.0], z) if abs(z[1]) < 0.9 else np.cross([1.0, 0.0, 0.0], z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    forward = -c2w[:, :3, 2].mean(axis=0)
+    if forward @ y < 0:
+        x, y = -x, -y
+    return np.stack([x, y, z])  # rows: new axes in old coordinates, so new = R @ old
