@@ -10,8 +10,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator, Optional, Tuple, Type
 
-import numpy as np
-import torch
 
 from nerfstudio.data.dataparsers.nerfstudio_dataparser import Nerfstudio
 from nerfstudio.utils.rich_utils import CONSOLE
@@ -19,10 +17,9 @@ from nerfstudio.utils.rich_utils import CONSOLE
 from fluonerf_ns.baselines.white_balance import translate_to_channel_primaries
 from fluonerf_ns.data.light_spec import FluoNeRFDataError
 from fluonerf_ns.dataparsers.fluonerf_dataparser import (
-    COEFFS_KEY,
     FluoNeRFDataParser,
     FluoNeRFDataParserConfig,
-    ParsedLights,
+    attach_lights,
     parse_lights,
 )
 
@@ -126,29 +123,3 @@ class WNeRFDataParser(_TransformsFileMixin, FluoNeRFDataParser):
         return outputs
 
 
-def attach_lights(parser: Nerfstudio, outputs, lights: ParsedLights, data_dir: Path, train_files=None) -> None:
-    """Per-frame coefficients into the cameras' metadata and the light summary into the outputs'
-    metadata, as ``FluoNeRFDataParser`` does."""
-    by_resolved = {parser._get_fname(Path(n), data_dir): c for n, c in lights.coeffs_by_file.items()}
-    names_resolved = {parser._get_fname(Path(n), data_dir): n2 for n, n2 in lights.light_names_by_file.items()}
-    coeffs = np.stack([by_resolved[Path(f)] for f in outputs.image_filenames])
-    outputs.cameras.metadata = dict(outputs.cameras.metadata or {})
-    outputs.cameras.metadata[COEFFS_KEY] = torch.from_numpy(coeffs.astype(np.float32))
-    train = [c for n, c in lights.coeffs_by_file.items() if not train_files or n in train_files]
-    train_coeffs = np.stack(train)
-    scale = np.ones(len(lights.primaries))
-    for c in range(len(lights.primaries)):
-        nonzero = train_coeffs[:, c][train_coeffs[:, c] > 0]
-        if len(nonzero):
-            scale[c] = float(np.median(nonzero))
-    outputs.metadata["fluonerf"] = {
-        "primaries": lights.primaries,
-        "primary_spectra": None if lights.primary_spectra is None else lights.primary_spectra.tolist(),
-        "image_encoding": lights.image_encoding,
-        "saturation_level": lights.saturation_level,
-        "viewing_coeffs": lights.viewing_coeffs.tolist(),
-        "relight_coeffs": {k: v.tolist() for k, v in lights.relight_coeffs.items()},
-        "coeff_scale": scale.tolist(),
-        "light_names": [names_resolved[Path(f)] for f in outputs.image_filenames],
-        "light_fit": lights.fit_config,
-    }

@@ -162,6 +162,49 @@ def parse_lights(
     )
 
 
+def coeff_scale(coeffs: np.ndarray) -> np.ndarray:
+    """Per-primary median of the non-zero coefficients [N, C] (1 where a primary is never on).
+
+    The model divides by it so that its heads learn radiance at O(1) whatever the lights' units.
+    """
+    scale = np.ones(coeffs.shape[1])
+    for c in range(coeffs.shape[1]):
+        nonzero = coeffs[:, c][coeffs[:, c] > 0]
+        if len(nonzero):
+            scale[c] = float(np.median(nonzero))
+    return scale
+
+
+def light_metadata(lights: ParsedLights, scale_coeffs: np.ndarray, light_names: List[str]) -> dict:
+    """The ``fluonerf`` entry of the dataparser outputs' metadata, which the models read."""
+    return {
+        "primaries": lights.primaries,
+        "primary_spectra": None if lights.primary_spectra is None else lights.primary_spectra.tolist(),
+        "image_encoding": lights.image_encoding,
+        "saturation_level": lights.saturation_level,
+        "viewing_coeffs": lights.viewing_coeffs.tolist(),
+        "relight_coeffs": {k: v.tolist() for k, v in lights.relight_coeffs.items()},
+        "coeff_scale": coeff_scale(scale_coeffs).tolist(),
+        "light_names": light_names,
+        "light_fit": lights.fit_config,
+    }
+
+
+def attach_lights(parser: Nerfstudio, outputs, lights: ParsedLights, data_dir: Path, train_files=None) -> None:
+    """Per-frame coefficients into the cameras' metadata and the light summary into the outputs'
+    metadata (shared by all fluonerf dataparsers). ``train_files``: the frames whose coefficients set
+    the per-primary scale (all frames when None)."""
+    by_resolved = {parser._get_fname(Path(n), data_dir): c for n, c in lights.coeffs_by_file.items()}
+    names_resolved = {parser._get_fname(Path(n), data_dir): n2 for n, n2 in lights.light_names_by_file.items()}
+    coeffs = np.stack([by_resolved[Path(f)] for f in outputs.image_filenames])
+    outputs.cameras.metadata = dict(outputs.cameras.metadata or {})
+    outputs.cameras.metadata[COEFFS_KEY] = torch.from_numpy(coeffs.astype(np.float32))
+    train = [c for n, c in lights.coeffs_by_file.items() if not train_files or n in train_files]
+    outputs.metadata["fluonerf"] = light_metadata(
+        lights, np.stack(train), [names_resolved[Path(f)] for f in outputs.image_filenames]
+    )
+
+
 @dataclass
 class FluoNeRFDataParser(Nerfstudio):
     """Reads a fluonerf data set (see docs/data_format.md)."""
@@ -185,30 +228,7 @@ class FluoNeRFDataParser(Nerfstudio):
 
         outputs = super()._generate_dataparser_outputs(split)
 
-        by_resolved = {self._get_fname(Path(name), data_dir): coeffs for name, coeffs in lights.coeffs_by_file.items()}
-        names_resolved = {self._get_fname(Path(name), data_dir): n for name, n in lights.light_names_by_file.items()}
-        coeffs = np.stack([by_resolved[Path(f)] for f in outputs.image_filenames])
-        outputs.cameras.metadata = dict(outputs.cameras.metadata or {})
-        outputs.cameras.metadata[COEFFS_KEY] = torch.from_numpy(coeffs.astype(np.float32))
-
-        # per-primary scale of the training coefficients, so that the model's heads work at O(1)
-        train_scale = np.ones(len(lights.primaries))
-        train_coeffs = np.stack(list(lights.coeffs_by_file.values()))
-        for c in range(len(lights.primaries)):
-            nonzero = train_coeffs[:, c][train_coeffs[:, c] > 0]
-            if len(nonzero):
-                train_scale[c] = float(np.median(nonzero))
-        outputs.metadata["fluonerf"] = {
-            "primaries": lights.primaries,
-            "primary_spectra": None if lights.primary_spectra is None else lights.primary_spectra.tolist(),
-            "image_encoding": lights.image_encoding,
-            "saturation_level": lights.saturation_level,
-            "viewing_coeffs": lights.viewing_coeffs.tolist(),
-            "relight_coeffs": {k: v.tolist() for k, v in lights.relight_coeffs.items()},
-            "coeff_scale": train_scale.tolist(),
-            "light_names": [names_resolved[Path(f)] for f in outputs.image_filenames],
-            "light_fit": lights.fit_config,
-        }
+        attach_lights(self, outputs, lights, data_dir)
         return outputs
 
 
