@@ -147,7 +147,8 @@ def default() -> Preset:
         _display("pumpkin", 32, 60, 2),
         _display("cube-and-ball", 32, 60, 2),
         _display("woodwork", 32, 60, 2),
-        _stage("pumpkin", 32, 60, 2),
+        # 12 images per LED, as the paper's Table 4 (150 images for 12 LEDs); 5 per LED left the heads unconstrained
+        _stage("pumpkin", 32, 144, 2),
     ]
     its = 2000
     runs = (
@@ -159,7 +160,8 @@ def default() -> Preset:
     )
     return Preset(
         "default",
-        "32 px scenes of 60 training images, 2000 iterations of the CPU configs at 256 rays (vanilla: 100); "
+        "32 px scenes of 60 training images (light stage: 144, 12 per LED), 2000 iterations of the CPU configs "
+        "at 256 rays (vanilla: 100); "
         "~40 min on 2 free cores",
         scenes,
         runs,
