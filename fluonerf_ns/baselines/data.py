@@ -5,17 +5,14 @@ transforms file (``transforms_wnerf.json`` / ``transforms_rgbnerf.json`` written
 from __future__ import annotations
 
 import contextlib
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator, Optional, Tuple, Type
-
 
 from nerfstudio.data.dataparsers.nerfstudio_dataparser import Nerfstudio
 from nerfstudio.utils.rich_utils import CONSOLE
 
 from fluonerf_ns.baselines.white_balance import translate_to_channel_primaries
-from fluonerf_ns.data.light_spec import FluoNeRFDataError
 from fluonerf_ns.dataparsers.fluonerf_dataparser import (
     FluoNeRFDataParser,
     FluoNeRFDataParserConfig,
@@ -101,13 +98,7 @@ class WNeRFDataParser(_TransformsFileMixin, FluoNeRFDataParser):
     config: WNeRFDataParserConfig
 
     def _generate_dataparser_outputs(self, split="train"):
-        transforms_file, data_dir = self._transforms_file()
-        if not transforms_file.is_file():
-            raise FluoNeRFDataError(f"{transforms_file}: not found")
-        try:
-            meta = json.loads(transforms_file.read_text())
-        except json.JSONDecodeError as error:
-            raise FluoNeRFDataError(f"{transforms_file}: not valid JSON ({error})") from None
+        meta, transforms_file, data_dir = self._read_transforms()
         translated, white_balance = translate_to_channel_primaries(
             meta, data_dir, transforms_file, camera=self.config.camera, white_light=self.config.white_light
         )

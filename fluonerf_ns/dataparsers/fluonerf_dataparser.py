@@ -216,7 +216,8 @@ class FluoNeRFDataParser(Nerfstudio):
             return self.config.data, self.config.data.parent
         return self.config.data / "transforms.json", self.config.data
 
-    def _generate_dataparser_outputs(self, split="train"):
+    def _read_transforms(self) -> Tuple[dict, Path, Path]:
+        """The data set's transforms.json, parsed: (meta, its path, the data directory)."""
         transforms_file, data_dir = self._transforms_file()
         if not transforms_file.is_file():
             raise FluoNeRFDataError(f"{transforms_file}: not found")
@@ -224,6 +225,10 @@ class FluoNeRFDataParser(Nerfstudio):
             meta = json.loads(transforms_file.read_text())
         except json.JSONDecodeError as error:
             raise FluoNeRFDataError(f"{transforms_file}: not valid JSON ({error})") from None
+        return meta, transforms_file, data_dir
+
+    def _generate_dataparser_outputs(self, split="train"):
+        meta, transforms_file, data_dir = self._read_transforms()
         lights = parse_lights(meta, data_dir, transforms_file, self.config.light_fit)
 
         outputs = super()._generate_dataparser_outputs(split)

@@ -8,8 +8,10 @@
    (test frames too: their lights are display colours, calibrated like any frame);
 4. ``fluonerf-process compare``: rotation/position errors after a similarity alignment, light errors;
 5. both data sets downscaled (×4 by default, 64 × 64) in linear light;
-6. ``ns-train fluonerf-cpu`` on each with the same budget and seed;
-7. per-light PSNR on the test frames (novel views under novel lights) for both.
+6. ``ns-train fluonerf-cpu`` on each with the same budget, once per seed (``--seeds``): at CPU
+   budgets one seed against another moves PSNR by up to ~2 dB, more than the poses do;
+7. per-light PSNR on the test frames (novel views under novel lights) for both, per seed and the
+   mean over seeds.
 
 Every step is skipped when its output exists, so a run can be resumed.
 """
@@ -49,6 +51,9 @@ def main() -> None:
     parser.add_argument("--downscale", type=int, default=4)
     parser.add_argument("--iterations", type=int, default=1500)
     parser.add_argument("--rays", type=int, default=1024)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[42, 7, 1, 2], help="one training run per seed and data set")
+    parser.add_argument("--center-method", default="focus", choices=["poses", "focus", "none"],
+                        help="fluonerf-data --center-method for both data sets (focus: the point the cameras look at)")
     parser.add_argument("--synth", type=Path, default=None, help="an existing fluonerf-synth display data set")
     args = parser.parse_args()
     work = args.work.resolve()
@@ -98,42 +103,51 @@ def main() -> None:
             downscale_dataset(DownscaleConfig(data=source, factor=args.downscale, output_dir=target, overwrite=True))
         small[name] = target
 
-    results = {}
-    for name, data in small.items():
-        runs = work / "runs"
-        config_path = runs / name / "fluonerf-cpu" / "exp" / "config.yml"
-        if not config_path.is_file():
-            started = time.perf_counter()
-            _run([_tool("ns-train"), "fluonerf-cpu", "--data", str(data), "--output-dir", str(runs), "--experiment-name", name,
-                  "--timestamp", "exp", "--max-num-iterations", str(args.iterations), "--steps-per-save", str(args.iterations),
-                  "--vis", "tensorboard", "--machine.device-type", "cpu",
-                  "--pipeline.datamanager.train-num-rays-per-batch", str(args.rays),
-                  "--viewer.quit-on-train-completion", "True"], work / f"train_{name}.log")
-            timings[f"train_{name}_s"] = time.perf_counter() - started
-        from nerfstudio.utils.eval_utils import eval_setup
+    results = {name: {} for name in small}
+    for seed in args.seeds:
+        runs = work / f"runs_seed{seed}"
+        for name, data in small.items():
+            config_path = runs / name / "fluonerf-cpu" / "exp" / "config.yml"
+            if not config_path.is_file():
+                started = time.perf_counter()
+                _run([_tool("ns-train"), "fluonerf-cpu", "--data", str(data), "--output-dir", str(runs), "--experiment-name", name,
+                      "--timestamp", "exp", "--max-num-iterations", str(args.iterations), "--steps-per-save", str(args.iterations),
+                      "--vis", "tensorboard", "--machine.device-type", "cpu", "--machine.seed", str(seed),
+                      "--pipeline.datamanager.train-num-rays-per-batch", str(args.rays),
+                      "--viewer.quit-on-train-completion", "True", "fluonerf-data", "--center-method", args.center_method],
+                     work / f"train_seed{seed}_{name}.log")
+                timings[f"train_seed{seed}_{name}_s"] = time.perf_counter() - started
+            from nerfstudio.utils.eval_utils import eval_setup
 
-        from fluonerf_ns.eval.evaluate import evaluate_pipeline
+            from fluonerf_ns.eval.evaluate import evaluate_pipeline
 
-        _, pipeline, _, _ = eval_setup(config_path, test_mode="test")
-        evaluation = evaluate_pipeline(pipeline, data, progress=False)
-        results[name] = evaluation["summary"]
+            _, pipeline, _, _ = eval_setup(config_path, test_mode="test")
+            results[name][seed] = evaluate_pipeline(pipeline, data, progress=False)["summary"]["all"]
+
+    def _mean(name: str, key: str) -> float:
+        return float(sum(results[name][seed][key] for seed in args.seeds) / len(args.seeds))
 
     summary = {
         "registered": f"{report['sfm']['registered']} of {report['sfm']['images']}",
         "poses": {k: comparison["poses"][k] for k in ("rotation_error_deg", "position_error_relative", "scene_size")},
         "coefficients": comparison["coefficients"]["relative_error"],
         "calibration_residual": report["calibration"]["residual"],
-        "psnr_generator": results["generator"]["all"]["psnr"],
-        "psnr_processed": results["processed"]["all"]["psnr"],
-        "psnr_linear_generator": results["generator"]["all"].get("psnr_linear"),
-        "psnr_linear_processed": results["processed"]["all"].get("psnr_linear"),
+        "psnr_generator": _mean("generator", "psnr"),
+        "psnr_processed": _mean("processed", "psnr"),
+        "psnr_linear_generator": _mean("generator", "psnr_linear"),
+        "psnr_linear_processed": _mean("processed", "psnr_linear"),
+        "ssim_generator": _mean("generator", "ssim"),
+        "ssim_processed": _mean("processed", "ssim"),
+        "psnr_per_seed": {name: {seed: results[name][seed]["psnr"] for seed in args.seeds} for name in results},
+        "seeds": args.seeds,
+        "center_method": args.center_method,
         "iterations": args.iterations,
         "downscale": args.downscale,
         "timings": timings,
-        "per_light": results,
+        "per_seed": results,
     }
     (work / "results.json").write_text(json.dumps(summary, indent=2))
-    print(json.dumps({k: v for k, v in summary.items() if k != "per_light"}, indent=2))
+    print(json.dumps({k: v for k, v in summary.items() if k != "per_seed"}, indent=2))
 
 
 if __name__ == "__main__":
