@@ -128,3 +128,28 @@ def test_no_lpips_without_its_weights(pipeline, monkeypatch):
     metrics = pipeline.model.image_metrics(torch.full((8, 8, 3), 0.25), torch.full((8, 8, 3), 0.25))
     assert metrics["psnr"] == pytest.approx(float("inf")) or metrics["psnr"] > 90
     assert {"psnr", "ssim", "psnr_linear", "ssim_linear"} <= set(metrics)
+
+
+def test_srgb_loss_compares_encoded_values_and_keeps_gradients_above_one(pipeline):
+    model = pipeline.model
+    predicted = torch.tensor([[0.0, 0.002, 0.18], [0.5, 1.0, 1.6]], requires_grad=True)
+    pixel = torch.tensor([[0.001, 0.004, 0.2], [0.45, 0.9, 0.95]])
+    outputs, batch = {"rgb_linear": predicted}, {"image": pixel}
+
+    def encode(x):  # IEC 61966-2-1, continued past 1 (numpy, independent of the model's code)
+        x = np.asarray(x, float)
+        return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.maximum(x, 0.0031308) ** (1 / 2.4) - 0.055)
+
+    previous = (model.config.rgb_loss_space, model.config.display_exposure)
+    try:
+        model.config.rgb_loss_space, model.config.display_exposure = "srgb", 2.0
+        loss = model.rgb_loss(outputs, batch)
+        expected = np.mean((encode(2.0 * predicted.detach().numpy()) - encode(2.0 * pixel.numpy())) ** 2)
+        assert float(loss) == pytest.approx(expected, rel=1e-5)
+        loss.backward()
+        assert float(predicted.grad[1, 2]) > 0  # 1.6 against 0.95: pulled down though encoded above 1
+        model.config.rgb_loss_space = "linear"
+        linear = model.rgb_loss(outputs, batch)
+        assert float(linear) == pytest.approx(float(torch.mean((predicted.detach() - pixel) ** 2)), rel=1e-6)
+    finally:
+        model.config.rgb_loss_space, model.config.display_exposure = previous

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Dict, Tuple, Type
+from typing import Dict, Literal, Tuple, Type
 
 import numpy as np
 import torch
@@ -38,6 +38,8 @@ class FluoNeRFModelConfig(NerfactoModelConfig):
     """In training, evaluate head c only on rays whose coefficient a_c is non-zero."""
     display_exposure: float = 1.0
     """Linear gain before sRGB encoding of the displayed outputs (rgb, primary_*, rgb_*)."""
+    rgb_loss_space: Literal["linear", "srgb"] = "linear"
+    """Where the training loss compares the composed prediction with the pixel: 'linear' camera values, or 'srgb' (after encoding, weighting dark pixels as the 8-bit metrics do)."""
     relight_lights: Tuple[str, ...] = ()
     """Named lights (e.g. D65, A, led:405, blackbody:3000) rendered as extra outputs rgb_<name>, beside the data set's relight_lights."""
     compute_lpips: bool = True

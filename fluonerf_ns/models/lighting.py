@@ -181,11 +181,21 @@ class LightingMixin:
         mse = torch.mean((outputs["rgb_linear"].clamp(0, 1) - gt.clamp(0, 1)) ** 2)
         return -10.0 * torch.log10(mse.clamp_min(1e-12))
 
-    @staticmethod
-    def rgb_loss(outputs: Dict[str, Tensor], batch: Dict[str, Tensor], key: str = "rgb_linear") -> Tensor:
-        """Squared error of the composed prediction against the pixel, in linear values."""
+    def rgb_loss(self, outputs: Dict[str, Tensor], batch: Dict[str, Tensor], key: str = "rgb_linear") -> Tensor:
+        """Squared error of the composed prediction against the pixel, in linear values or, with
+        ``rgb_loss_space='srgb'``, after sRGB encoding (composition stays linear either way)."""
         gt = batch["image"].to(outputs[key].device)[..., :3]
-        return torch.mean((outputs[key] - gt) ** 2)
+        predicted = outputs[key]
+        if getattr(self.config, "rgb_loss_space", "linear") == "srgb":
+            exposure = self.config.display_exposure  # type: ignore[attr-defined]
+            predicted, gt = srgb_encode_unclipped(predicted * exposure), srgb_encode_unclipped(gt * exposure)
+        return torch.mean((predicted - gt) ** 2)
+
+
+def srgb_encode_unclipped(linear: Tensor) -> Tensor:
+    """The sRGB curve without clipping, so values above 1 (or below 0) keep a gradient."""
+    knee = 0.0031308
+    return torch.where(linear <= knee, 12.92 * linear, 1.055 * linear.clamp_min(knee) ** (1 / 2.4) - 0.055)
 
 
 def active_rays_for(coeffs: Tensor, skip: bool) -> Optional[Tensor]:
