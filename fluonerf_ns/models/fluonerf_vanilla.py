@@ -45,8 +45,8 @@ class FluoNeRFVanillaModelConfig(ModelConfig):
     """In training, evaluate head c only on rays whose coefficient a_c is non-zero."""
     display_exposure: float = 1.0
     """Linear gain before sRGB encoding of displayed outputs."""
-    rgb_loss_space: Literal["linear", "srgb"] = "linear"
-    """Where the training loss compares the composed prediction with the pixel: 'linear' camera values, or 'srgb' (after encoding, weighting dark pixels as the 8-bit metrics do)."""
+    rgb_loss_space: Literal["linear", "srgb"] = "srgb"
+    """Where the training loss compares the composed prediction with the pixel: 'srgb' (after encoding, so dark pixels and dim frames, e.g. under one narrow LED, weigh as in the 8-bit metrics) or 'linear' camera values."""
     relight_lights: Tuple[str, ...] = ()
     """Named lights (e.g. D65, A, led:405, blackbody:3000) rendered as extra outputs rgb_<name>, beside the data set's relight_lights."""
     compute_lpips: bool = True
