@@ -54,6 +54,7 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[42, 7, 1, 2], help="one training run per seed and data set")
     parser.add_argument("--center-method", default="focus", choices=["poses", "focus", "none"],
                         help="fluonerf-data --center-method for both data sets (focus: the point the cameras look at)")
+    parser.add_argument("--rgb-loss-space", default="srgb", choices=["srgb", "linear"], help="the model's rgb_loss_space")
     parser.add_argument("--synth", type=Path, default=None, help="an existing fluonerf-synth display data set")
     args = parser.parse_args()
     work = args.work.resolve()
@@ -114,6 +115,7 @@ def main() -> None:
                       "--timestamp", "exp", "--max-num-iterations", str(args.iterations), "--steps-per-save", str(args.iterations),
                       "--vis", "tensorboard", "--machine.device-type", "cpu", "--machine.seed", str(seed),
                       "--pipeline.datamanager.train-num-rays-per-batch", str(args.rays),
+                      "--pipeline.model.rgb-loss-space", args.rgb_loss_space,
                       "--viewer.quit-on-train-completion", "True", "fluonerf-data", "--center-method", args.center_method],
                      work / f"train_seed{seed}_{name}.log")
                 timings[f"train_seed{seed}_{name}_s"] = time.perf_counter() - started
@@ -141,6 +143,7 @@ def main() -> None:
         "psnr_per_seed": {name: {seed: results[name][seed]["psnr"] for seed in args.seeds} for name in results},
         "seeds": args.seeds,
         "center_method": args.center_method,
+        "rgb_loss_space": args.rgb_loss_space,
         "iterations": args.iterations,
         "downscale": args.downscale,
         "timings": timings,
