@@ -25,6 +25,7 @@ from fluonerf_ns.eval.relighting_metrics import (
     load_masks,
     test_frames,
 )
+from fluonerf_ns.eval.evaluate import reference_rows
 from fluonerf_ns.models.superposition import compose
 from fluonerf_ns.spectra.camera import camera_sensitivities
 from fluonerf_ns.spectra.fitting import LightFitConfig, fit_light
@@ -186,17 +187,7 @@ def light_fits(data_dir: Path, transforms_name: str, metric: str) -> Dict[str, D
 
 
 def _reference_rows(data_dir: Path, predict) -> Dict:
-    data_dir = Path(data_dir)
-    rows = []
-    for frame in test_frames(data_dir):
-        stack_path = data_dir / "ground_truth" / "views" / f"{frame.view_id}_primaries.npy"
-        if not stack_path.is_file():
-            raise FileNotFoundError(f"{stack_path}: no exact primary images (made by fluonerf-synth)")
-        stack = np.load(stack_path).astype(np.float64)  # [C_gt, H, W, 3]
-        predicted = predict(frame, stack)
-        metrics = frame_metrics(predicted, load_ground_truth(frame), load_masks(frame))
-        rows.append({"file_path": frame.file_path, "light": frame.light_name, "view": frame.view_id, "metrics": metrics})
-    return {"per_frame": rows, "summary": aggregate(rows)}
+    return reference_rows(data_dir, predict, metrics=frame_metrics)
 
 
 def oracle(data_dir: Path, transforms_name: str = "transforms.json", metric: str = "response") -> Dict:

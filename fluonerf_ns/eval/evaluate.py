@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Dict, List, Optional
+from typing import Callable, Dict, List
 
 import numpy as np
 import torch
@@ -51,22 +51,29 @@ def evaluate_pipeline(pipeline, data_dir: Path, progress: bool = True) -> Dict:
     return {"per_frame": rows, "summary": aggregate(rows)}
 
 
-def oracle_rows(data_dir: Path, coeffs_by_file: Dict[str, np.ndarray], primaries_key: str = "primaries") -> Dict:
-    """The oracle: exact ground-truth primary images composed with the given coefficients per test frame.
-
-    Only the fit of each light onto the primaries is wrong here; it is the ceiling of any learned model.
-    """
+def reference_rows(data_dir: Path, predict: Callable, metrics: Callable = image_metrics, primaries_key: str = "primaries") -> Dict:
+    """Score ``predict(frame, stack)`` on every test frame, ``stack`` [C, H, W, 3] being the view's
+    exact ground-truth primary images (written by fluonerf-synth): the oracle and other ceilings."""
     data_dir = Path(data_dir)
     rows = []
     for frame in test_frames(data_dir):
         stack_path = data_dir / "ground_truth" / "views" / f"{frame.view_id}_{primaries_key}.npy"
         if not stack_path.is_file():
             raise FileNotFoundError(f"{stack_path}: no exact primary images (made by fluonerf-synth) for the oracle")
-        stack = np.load(stack_path).astype(np.float64)  # [C, H, W, 3]
-        predicted = np.einsum("c,chwk->hwk", coeffs_by_file[frame.file_path], stack)
-        metrics = image_metrics(predicted, load_ground_truth(frame), load_masks(frame))
-        rows.append({"file_path": frame.file_path, "light": frame.light_name, "view": frame.view_id, "metrics": metrics})
+        predicted = predict(frame, np.load(stack_path).astype(np.float64))
+        row_metrics = metrics(predicted, load_ground_truth(frame), load_masks(frame))
+        rows.append({"file_path": frame.file_path, "light": frame.light_name, "view": frame.view_id, "metrics": row_metrics})
     return {"per_frame": rows, "summary": aggregate(rows)}
+
+
+def oracle_rows(data_dir: Path, coeffs_by_file: Dict[str, np.ndarray], primaries_key: str = "primaries") -> Dict:
+    """The oracle: exact ground-truth primary images composed with the given coefficients per test frame.
+
+    Only the fit of each light onto the primaries is wrong here; it is the ceiling of any learned model.
+    """
+    return reference_rows(
+        data_dir, lambda frame, stack: np.einsum("c,chwk->hwk", coeffs_by_file[frame.file_path], stack), primaries_key=primaries_key
+    )
 
 
 def markdown_table(summary: Dict[str, Dict[str, float]], keys=("psnr", "psnr_linear", "ssim", "delta_e2000", "chromaticity_error")) -> str:
