@@ -2,25 +2,21 @@
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
-
 import pytest
 
 from fluonerf_ns.eval.oracle import oracle_by_fit
 from fluonerf_ns.synth.config import SynthConfig
 from fluonerf_ns.synth.generate import generate
-
-SHARED = Path(os.environ.get("FLUONERF_SHARED_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data"))
-BISPECTRAL_DIR = SHARED / "bispectral"
+from tests.shared_data import require_shared_files
 
 
 @pytest.fixture(scope="module")
 def lightstage_oracle(tmp_path_factory):
+    bispectral_dir = require_shared_files("bispectral", "*.BFC")[0].parent
     data = generate(
         SynthConfig(
             scene="pumpkin", rig="lightstage", resolution=32, num_train_views=12, num_test_views=2,
-            bispectral_dir=BISPECTRAL_DIR, output_dir=tmp_path_factory.mktemp("ls") / "scene",
+            bispectral_dir=bispectral_dir, output_dir=tmp_path_factory.mktemp("ls") / "scene",
             contact_sheet=False, progress=False,
         )
     )

@@ -3,7 +3,6 @@ dyes and Gaussian fluorophores, colour-science reflectances."""
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -27,10 +26,9 @@ from fluonerf_ns.synth.render import render_view
 from fluonerf_ns.synth.rigs import EmitterSet
 from fluonerf_ns.synth.scenes import flat_patch_scene
 
-SHARED = Path(os.environ.get("FLUONERF_SHARED_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data"))
-BFC_FILES = sorted((SHARED / "bispectral").glob("*.BFC")) if (SHARED / "bispectral").is_dir() else []
-DYE_FILES = sorted((SHARED / "fluorophores").glob("*.csv")) if (SHARED / "fluorophores").is_dir() else []
-needs_bfc = pytest.mark.skipif(not BFC_FILES, reason=f"no BFC files under {SHARED / 'bispectral'}")
+from tests.shared_data import params_or_missing, require_shared_files, shared_files
+
+BFC_FILES = shared_files("bispectral", "*.BFC")
 
 
 # --------------------------------------------------------------------------------------------
@@ -79,10 +77,10 @@ def _flat_patch_pixel(material: BispectralMaterial, light: np.ndarray, sensitivi
     return image, irradiance / np.pi  # g = E cos / π with cos = 1
 
 
-@needs_bfc
-@pytest.mark.parametrize("path", BFC_FILES, ids=[p.stem for p in BFC_FILES])
+@pytest.mark.parametrize("path", params_or_missing(BFC_FILES))
 @pytest.mark.parametrize("light_name", ["D65", "led:405"])
 def test_flat_patch_matches_independent_computation(path, light_name):
+    require_shared_files("bispectral", "*.BFC")
     sensitivities = camera_sensitivities()
     light = named_light(light_name)
     image, g = _flat_patch_pixel(material_from_bfc(path), light, sensitivities)
@@ -106,13 +104,13 @@ def _independent_response_reflective(path, light, sensitivities):
     return out
 
 
-@needs_bfc
 def test_bfc_reader_keeps_raw_values_and_material_cleans_them():
-    data = read_bfc(BFC_FILES[0])
+    first = require_shared_files("bispectral", "*.BFC")[0]
+    data = read_bfc(first)
     assert data.values.shape == (41, 49)
     assert data.emission_nm[0] == 380 and data.excitation_nm[0] == 300
     assert np.any(data.values < 0)  # noise is in the file ...
-    material = material_from_bfc(BFC_FILES[0])
+    material = material_from_bfc(first)
     assert np.all(material.fluorescence >= 0)  # ... and not in the material
     assert np.all(np.triu(material.fluorescence) == 0)
     assert material.is_fluorescent
@@ -228,9 +226,8 @@ def test_transfer_matrix_is_linear_map_of_light():
     np.testing.assert_allclose(t @ light, direct, rtol=1e-12)
 
 
-@pytest.mark.skipif(not DYE_FILES, reason="no fluorophore CSVs")
 def test_dyes_from_csv_have_stokes_shift():
-    for path in DYE_FILES:
+    for path in require_shared_files("fluorophores", "*.csv"):
         material = dye_from_csv(path, quantum_yield=0.5)
         assert material.is_fluorescent, path.name
         excitation_peak = WAVELENGTHS_NM[np.argmax(material.fluorescence.sum(axis=0))]

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import cv2
@@ -23,7 +22,7 @@ from fluonerf_ns.synth.render import SceneRaycaster, render_view
 from fluonerf_ns.synth.rigs import EmitterSet, display_rig
 from fluonerf_ns.synth.scenes import SCENE_NAMES, MaterialLibrary, build_scene, flat_patch_scene
 
-SHARED = Path(os.environ.get("FLUONERF_SHARED_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data"))
+from tests.shared_data import require_shared_files
 
 
 def _small_config(tmp_path: Path, **kwargs) -> SynthConfig:
@@ -93,18 +92,18 @@ def _metamer(target_rgb, light, sensitivities):
     return reflectance
 
 
-def _wb_cases():
-    library = MaterialLibrary()
-    cases = [("parametric-green", library.palette[library.fluorescent("green")], "display B")]
-    for stem in ("POLGREE", "CIBA12"):
-        path = SHARED / "bispectral" / f"{stem}.BFC"
-        if path.is_file():
-            cases.append((stem, material_from_bfc(path), "led:405"))
-    return cases
+def _wb_material(label: str):
+    """The parametric green, or a measured BFC material (shared data: missing fails in CI)."""
+    if label == "parametric-green":
+        library = MaterialLibrary()
+        return library.palette[library.fluorescent("green")]
+    return material_from_bfc(require_shared_files("bispectral", f"{label}.BFC")[0])
 
 
-@pytest.mark.parametrize("label, fluorescent, light_name", _wb_cases(), ids=lambda v: v if isinstance(v, str) else "")
-def test_white_balance_cannot_reproduce_fluorescence(label, fluorescent, light_name):
+@pytest.mark.parametrize(
+    "label, light_name", [("parametric-green", "display B"), ("POLGREE", "led:405"), ("CIBA12", "led:405")]
+)
+def test_white_balance_cannot_reproduce_fluorescence(label, light_name):
     """Predict the image under a blue light from the white-light image with per-channel gains
     (a white reflector's colour under blue / under white). For a reflective surface this is only
     approximate; for a fluorescent one the emission excited by the blue light is missed.
@@ -113,6 +112,7 @@ def test_white_balance_cannot_reproduce_fluorescence(label, fluorescent, light_n
     image-level error relighting cares about). The reflective comparison patch has the same
     camera chromaticity as the fluorescent patch under white light (a smooth metamer).
     """
+    fluorescent = _wb_material(label)
     sensitivities = camera_sensitivities()
     rig = display_rig(sensitivities)
     white_light = rig.light("W").spectrum
