@@ -18,6 +18,12 @@ from fluonerf_ns.models.fluonerf import FluoNeRFModelConfig
 from fluonerf_ns.models.fluonerf_vanilla import FluoNeRFVanillaModelConfig
 
 
+def _viewer(rays_per_chunk: int) -> ViewerConfig:
+    # 127.0.0.1, not nerfstudio's 0.0.0.0: the viewer has no authentication and its render panel
+    # writes camera-path files. Open it on purpose with --viewer.websocket-host 0.0.0.0 (or an SSH tunnel).
+    return ViewerConfig(num_rays_per_chunk=rays_per_chunk, websocket_host="127.0.0.1")
+
+
 def _datamanager(rays_per_batch: int) -> VanillaDataManagerConfig:
     return VanillaDataManagerConfig(
         _target=VanillaDataManager[FluoNeRFDataset],
@@ -54,7 +60,7 @@ fluonerf_config = TrainerConfig(
         "fields": _adam(1e-2, 1e-4, 200000),
         "camera_opt": _adam(1e-3, 1e-4, 5000),
     },
-    viewer=ViewerConfig(num_rays_per_chunk=1 << 15),
+    viewer=_viewer(1 << 15),
     vis="viewer",
 )
 
@@ -92,7 +98,7 @@ fluonerf_cpu_config = TrainerConfig(
         "fields": _adam(1e-2, 1e-3, 2000),
         "camera_opt": _adam(1e-3, 1e-4, 2000),
     },
-    viewer=ViewerConfig(num_rays_per_chunk=1 << 13),
+    viewer=_viewer(1 << 13),
     vis="viewer",
 )
 
@@ -108,7 +114,7 @@ fluonerf_vanilla_config = TrainerConfig(
         model=FluoNeRFVanillaModelConfig(eval_num_rays_per_chunk=1 << 12),
     ),
     optimizers={"fields": _adam(5e-4, 5e-5, 80000)},
-    viewer=ViewerConfig(num_rays_per_chunk=1 << 12),
+    viewer=_viewer(1 << 12),
     vis="viewer",
 )
 
