@@ -22,6 +22,8 @@ def render_primaries(primary_rgb: Tensor, weights: Tensor, background_color: Bac
     'last_sample' fills the transmittance left at the far end with the last sample's radiance,
     as nerfacto does; it is linear in the radiance, so superposition still holds.
     """
+    dtype = _at_least_float32(primary_rgb, weights)
+    primary_rgb, weights = primary_rgb.to(dtype), weights.to(dtype)
     rendered = torch.sum(weights[..., None] * primary_rgb, dim=-3)
     if background_color == "last_sample":
         accumulation = torch.sum(weights, dim=-2)[..., None]  # [R, 1, 1]
@@ -32,5 +34,18 @@ def render_primaries(primary_rgb: Tensor, weights: Tensor, background_color: Bac
 
 
 def compose(primary_images: Tensor, coeffs: Tensor) -> Tensor:
-    """The image under a light: Σ_c coeffs[..., c] · primary_images[..., c, :]."""
-    return torch.einsum("...c,...cd->...d", coeffs.to(primary_images), primary_images)
+    """The image under a light: Σ_c coeffs[..., c] · primary_images[..., c, :].
+
+    Always in float32 or wider, autocast (mixed precision) included: einsum would run in float16,
+    which overflows above 65504 (bright lights, large coefficients) and rounds to 11 bits.
+    """
+    dtype = _at_least_float32(primary_images)  # the images' precision decides, as before, but never below float32
+    with torch.autocast(device_type=primary_images.device.type, enabled=False):
+        return torch.einsum("...c,...cd->...d", coeffs.to(primary_images.device, dtype), primary_images.to(dtype))
+
+
+def _at_least_float32(*tensors: Tensor) -> torch.dtype:
+    dtype = torch.float32
+    for tensor in tensors:
+        dtype = torch.promote_types(dtype, tensor.dtype)
+    return dtype
