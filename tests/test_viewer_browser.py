@@ -1,7 +1,7 @@
 """The relighting panel in a real browser.
 
 A small model is trained with ``ns-train`` on CPU, nerfstudio's viewer is started on it in this
-process (as ``ns-viewer --load-config`` does, bound to 127.0.0.1), and headless Chromium moves the
+process (as ``ns-viewer --load-config`` does, but bound to 127.0.0.1), and headless Chromium moves the
 LED-peak slider in the page from blue to red. The screenshots must change the way the
 coefficients predict: the primaries are screenshot one at a time through the viewer's output
 dropdown, recomposed with the weights the page shows after each slider move, and compared with
