@@ -66,7 +66,7 @@ def _fit_config(meta: dict, transforms_file: Path, override: Optional[LightFitCo
         raise FluoNeRFDataError(f"{where(transforms_file, None, 'light_fit')}: expected an object")
     try:
         return LightFitConfig(**options)
-    except TypeError as error:
+    except (TypeError, ValueError) as error:
         raise FluoNeRFDataError(f"{where(transforms_file, None, 'light_fit')}: {error}") from None
 
 

@@ -17,14 +17,28 @@ Two objectives (``LightFitConfig.metric``):
     length scale ``smoothness_nm``; excitation weighted towards the near-UV and blue, where
     fluorescence is excited), the expected squared response error is eᵀ W e with
     W = W_refl + β W_fluor + γ I, a positive definite matrix of size N×N. The fit minimises
-    ‖W^½ (L − P a)‖² + τ ‖a‖² (τ the Tikhonov weight, relative to ‖W^½ P‖²), with a ≥ 0 when
-    ``nonnegative``. The small γ term keeps the spectral shape from drifting where no material
-    of the family looks.
+    ‖W^½ (L − P a)‖² + τ ‖a‖² (τ the Tikhonov weight, relative to ‖W^½ P‖²). The small γ term
+    keeps the spectral shape from drifting where no material of the family looks.
 
     Narrow-band LEDs leave gaps between their peaks; a point-wise fit sets each LED's power
     to the light's value at its peak, whereas the camera and the absorption of a material
     integrate over bands tens of nm wide. Fitting in the response metric gets the energy of
     each band right.
+
+Three constraints (``LightFitConfig.constraint``):
+
+``"nonnegative_light"`` (default)
+    Signed coefficients, with the composed spectrum Σ_c a_c P_c(λ) ≥ 0 at every wavelength:
+    the constraint that matters physically, since superposition holds for any real a_c (a
+    display's red is (M + Y − C)/2 of its C, M, Y). A least-squares problem with linear
+    inequality constraints (LSI), solved exactly by Lawson & Hanson's reduction to a least-distance
+    problem and non-negative least squares (SciPy's NNLS): exact for lights in the span, no
+    iteration tolerance.
+``"nonnegative_coefficients"``
+    Every a_c ≥ 0 (non-negative least squares): the light must be a mix the rig itself can show.
+    It misses warm and saturated lights on display captures (A, a red screen).
+``"unconstrained"``
+    Plain least squares; the composed spectrum may go negative.
 
 Every fit reports its spectral residual, the predicted relative response error for the
 reflective and for the fluorescent reference family, the primaries' condition number, and
@@ -45,6 +59,10 @@ from fluonerf_ns.spectra.camera import DEFAULT_CAMERA, camera_sensitivities
 from fluonerf_ns.spectra.grid import WAVELENGTHS_NM
 
 
+METRICS = ("response", "spectral")
+CONSTRAINTS = ("nonnegative_light", "nonnegative_coefficients", "unconstrained")
+
+
 class LightFitWarning(UserWarning):
     """A light that the primaries represent poorly."""
 
@@ -55,10 +73,16 @@ class LightFitConfig:
 
     metric: Literal["response", "spectral"] = "response"
     """'response': expected camera-response error over reference materials; 'spectral': paper eq. 4."""
-    nonnegative: bool = True
-    """Constrain coefficients to be non-negative (the light must be realisable by the primaries)."""
-    tikhonov: float = 0.0
-    """Tikhonov weight on ‖a‖², relative to the squared norm of the weighted primaries."""
+    constraint: Literal["nonnegative_light", "nonnegative_coefficients", "unconstrained"] = "nonnegative_light"
+    """'nonnegative_light': signed coefficients whose composed spectrum Σ a_c P_c is ≥ 0 at every wavelength;
+    'nonnegative_coefficients': every a_c ≥ 0 (the former default); 'unconstrained': plain least squares."""
+    nonnegative: Optional[bool] = None
+    """Deprecated alias kept for old ``light_fit`` entries: True = constraint 'nonnegative_coefficients', False = 'unconstrained'."""
+    tikhonov: float = 1e-10
+    """Tikhonov weight τ on ‖â‖² (â: coefficients of the unit-norm weighted primaries). A coefficient amplifies its
+    primary image's error, so a signed fit should use a direction only where it gains more than it amplifies;
+    1e-10 is about the variance of 16-bit quantisation, (1/65535)²: near-duplicate primaries no longer get
+    coefficients of 1e9, while lights in the span are fitted to a relative residual of about τ (at most √τ‖â‖)."""
     camera: str = DEFAULT_CAMERA
     """Camera (colour-science name) whose responses define the metric."""
     smoothness_nm: float = 40.0
@@ -69,8 +93,24 @@ class LightFitConfig:
     """Excitation weight falls off (Gaussian, 60 nm) above this wavelength."""
     spectral_weight: float = 1e-3
     """Weight γ of the point-wise spectral term, relative to the material terms."""
-    warn_response_error: float = 0.05
-    """Warn when the predicted relative response error exceeds this."""
+    warn_response_error: float = 0.10
+    """Warn ("lies far outside the span") when the predicted relative RMS camera-response error, reflective or
+    fluorescent, exceeds this. Measured on 24 ColorChecker + 6 BFC patches (tests/test_light_fit_oracle.py):
+    CIE A at 7 % gives 39 dB of 8-bit sRGB PSNR, D65 on a display at 14 % gives 32 dB."""
+
+    def __post_init__(self) -> None:
+        if self.nonnegative is not None:
+            if not isinstance(self.nonnegative, bool):
+                raise ValueError(f"LightFitConfig.nonnegative = {self.nonnegative!r}: expected true or false")
+            alias = "nonnegative_coefficients" if self.nonnegative else "unconstrained"
+            object.__setattr__(self, "constraint", alias)
+            object.__setattr__(self, "nonnegative", None)
+        if self.metric not in METRICS:
+            raise ValueError(f"LightFitConfig.metric = {self.metric!r}: expected one of {', '.join(METRICS)}")
+        if self.constraint not in CONSTRAINTS:
+            raise ValueError(f"LightFitConfig.constraint = {self.constraint!r}: expected one of {', '.join(CONSTRAINTS)}")
+        if not (isinstance(self.tikhonov, (int, float)) and np.isfinite(self.tikhonov) and self.tikhonov >= 0):
+            raise ValueError(f"LightFitConfig.tikhonov = {self.tikhonov!r}: expected a finite number >= 0")
 
 
 @dataclass
@@ -88,6 +128,9 @@ class LightFit:
     condition_number: float
     """Condition number of the primaries' spectra (as columns)."""
     metric: str = "response"
+    constraint: str = "nonnegative_light"
+    objective: float = 0.0
+    """The minimised value ‖W^½(L − P a)‖² / ‖W^½ L‖² + τ ‖â‖² (â: coefficients of unit-norm weighted primaries)."""
     warnings: List[str] = field(default_factory=list)
 
     def summary(self) -> str:
@@ -123,7 +166,7 @@ def reference_metrics(config: LightFitConfig) -> Tuple[np.ndarray, np.ndarray]:
 
 
 @functools.lru_cache(maxsize=16)
-def _metric_root(config: LightFitConfig) -> np.ndarray:
+def metric_root(config: LightFitConfig) -> np.ndarray:
     """G with GᵀG = W (symmetric square root), the weighting applied to spectra before least squares."""
     n = len(WAVELENGTHS_NM)
     if config.metric == "spectral":
@@ -139,6 +182,39 @@ def _relative_quadratic(error: np.ndarray, target: np.ndarray, moment: np.ndarra
     if denominator <= 0:
         return 0.0 if not np.any(error) else float("inf")
     return float(np.sqrt(max(float(error @ moment @ error), 0.0) / denominator))
+
+
+def _nonnegative_light_lsq(design: np.ndarray, rhs: np.ndarray, spectra: np.ndarray) -> np.ndarray:
+    """min_x ‖design x − rhs‖ subject to spectra x ≥ 0 (``spectra``: [N, C], one row per wavelength).
+
+    Lawson & Hanson (Solving Least Squares Problems, ch. 23): with design = U S Vᵀ and
+    z = S Vᵀ x − Uᵀ rhs the problem becomes the least-distance problem min ‖z‖ subject to
+    G̃ z ≥ h̃ (G̃ = spectra V S⁻¹, h̃ = −spectra x₀, x₀ the unconstrained optimum), whose solution
+    follows from one NNLS: u ≥ 0 minimising ‖[G̃ᵀ; h̃ᵀ] u − e‖, z = −r[:-1] / r[-1] with r its
+    residual. When x₀ already composes a non-negative spectrum, u = 0 and x = x₀ exactly.
+    Directions of singular value below float64 resolution are dropped (minimum-norm solution).
+    """
+    u_matrix, singular, vt = np.linalg.svd(design, full_matrices=False)
+    keep = singular > singular[0] * max(design.shape) * np.finfo(np.float64).eps
+    u_matrix, singular, vt = u_matrix[:, keep], singular[keep], vt[keep]
+    projected = u_matrix.T @ rhs
+    to_x = vt.T / singular  # x = to_x @ (z + projected)
+    unconstrained = to_x @ projected
+    g_tilde = spectra @ to_x  # [N, r]
+    h_tilde = -(spectra @ unconstrained)
+    if np.all(h_tilde <= 0):
+        return unconstrained
+    # a positive scale per constraint row leaves the feasible set unchanged: unit rows condition the NNLS
+    rows = np.hstack([g_tilde, h_tilde[:, None]])
+    row_norms = np.linalg.norm(rows, axis=1)
+    rows = rows[row_norms > 0] / row_norms[row_norms > 0, None]
+    target = np.zeros(rows.shape[1])
+    target[-1] = 1.0
+    weights, _ = scipy.optimize.nnls(rows.T, target, maxiter=50 * rows.shape[0])
+    residual = rows.T @ weights - target
+    # x = 0 is always feasible, so the residual's last entry is nonzero (≈ −1 at the optimum's scale)
+    z = -residual[:-1] / residual[-1]
+    return to_x @ (z + projected)
 
 
 def fit_light(
@@ -166,7 +242,7 @@ def fit_light(
     num_primaries = primaries.shape[0]
     messages: List[str] = []
 
-    root = _metric_root(config)
+    root = metric_root(config)
     design = root @ primaries.T  # [N, C]
     rhs = root @ target
     column_norms = np.linalg.norm(design, axis=0)
@@ -174,6 +250,7 @@ def fit_light(
         raise ValueError(f"{name}: primary {int(np.argmin(column_norms))} has no power on the grid")
     target_norm = float(np.linalg.norm(rhs))
     coeffs = np.zeros(num_primaries)
+    objective = 0.0
     if target_norm > 0:
         scaled_design = design / column_norms
         scaled_rhs = rhs / target_norm
@@ -181,10 +258,13 @@ def fit_light(
             # columns have unit norm, so the relative weight is the weight itself
             scaled_design = np.vstack([scaled_design, np.sqrt(config.tikhonov) * np.eye(num_primaries)])
             scaled_rhs = np.concatenate([scaled_rhs, np.zeros(num_primaries)])
-        if config.nonnegative:
+        if config.constraint == "nonnegative_coefficients":
             solution, _ = scipy.optimize.nnls(scaled_design, scaled_rhs, maxiter=50 * num_primaries)
+        elif config.constraint == "nonnegative_light":
+            solution = _nonnegative_light_lsq(scaled_design, scaled_rhs, primaries.T / column_norms)
         else:
             solution = np.linalg.lstsq(scaled_design, scaled_rhs, rcond=None)[0]
+        objective = float(np.sum((scaled_design @ solution - scaled_rhs) ** 2))
         coeffs = solution * target_norm / column_norms
 
     error = target - coeffs @ primaries
@@ -201,8 +281,9 @@ def fit_light(
     worst = max(error_refl, error_fluor)
     if worst > config.warn_response_error:
         messages.append(
-            f"{name}: lies far outside the span of the primaries (predicted response error "
-            f"{error_refl:.1%} reflective, {error_fluor:.1%} fluorescent)"
+            f"{name}: lies far outside the span of the primaries: predicted camera-response error "
+            f"{error_refl:.1%} reflective, {error_fluor:.1%} fluorescent (relative RMS over smooth reference "
+            f"materials; warning level {config.warn_response_error:.0%})"
         )
     if condition > 1e6:
         messages.append(f"{name}: primaries are nearly collinear (condition number {condition:.3g})")
@@ -216,5 +297,7 @@ def fit_light(
         response_error_fluorescent=error_fluor,
         condition_number=condition,
         metric=config.metric,
+        constraint=config.constraint,
+        objective=objective,
         warnings=messages,
     )
