@@ -51,14 +51,31 @@ def frame_metrics(predicted: np.ndarray, gt: np.ndarray, masks: Dict[str, np.nda
     return metrics
 
 
+#: fits a learned model is also scored with, beside the data set's own (``summary_<name>``); the primary
+#: images are the same, only the coefficients differ
+EXTRA_FITS: Dict[str, Dict] = {
+    "spectral": {"metric": "spectral"},  # the paper's eq. 4
+    "nonnegative_coefficients": {"constraint": "nonnegative_coefficients", "tikhonov": 0.0},  # the former default
+    "tikhonov_1e-4": {"tikhonov": 1e-4},  # signed, damped: less amplification of the primaries' errors
+    "tikhonov_1e-2": {"tikhonov": 1e-2},
+}
+
+
+def fit_config(name: str, camera: str) -> LightFitConfig:
+    """The LightFitConfig of a fit named in EXTRA_FITS (or a metric name: 'response', 'spectral')."""
+    options = EXTRA_FITS.get(name, {"metric": name})
+    return LightFitConfig(camera=camera, **options)
+
+
 @torch.no_grad()
-def evaluate_run(pipeline, data_dir: Path, keep_views: Sequence[str] = (), extra_fits: Sequence[str] = ("spectral",)) -> Dict:
+def evaluate_run(pipeline, data_dir: Path, keep_views: Sequence[str] = (), extra_fits: Sequence[str] = tuple(EXTRA_FITS)) -> Dict:
     """Metrics of every test frame (primaries rendered once per view, composed per light).
 
     Test lights are composed with the coefficients the dataparser gave them (the data set's
-    ``light_fit``, response-aware by default) and, for each metric in ``extra_fits``, also with
-    that fit of the light's spectrum onto the model's primaries (``summary_<metric>``), e.g. the
-    paper's point-wise spectral least squares. Models without primary spectra (W-NeRF) get none.
+    ``light_fit``: response-aware, signed with a non-negative composed light, by default) and, for each
+    fit named in ``extra_fits`` (EXTRA_FITS), also with that fit of the light's spectrum onto the model's
+    primaries (``summary_<name>``), e.g. the paper's point-wise spectral least squares or the former
+    non-negative coefficients. Models without primary spectra (W-NeRF) get none.
 
     Returns ``{"per_frame": [...], "summary": {light: metrics}, "summary_<metric>": ...,
     "predictions": {(view, light): image}}`` with predictions kept only for ``keep_views``.
@@ -109,7 +126,7 @@ def evaluate_run(pipeline, data_dir: Path, keep_views: Sequence[str] = (), extra
 
 
 def _alternative_coefficients(model, data_dir: Path, metrics: Sequence[str]) -> Dict[str, Dict[str, np.ndarray]]:
-    """{metric: {test light: coefficients on the model's primaries}} for lights given as spectra."""
+    """{fit name: {test light: coefficients on the model's primaries}} for lights given as spectra."""
     spectra = getattr(model, "primary_spectra", None)
     if not metrics or spectra is None:
         return {}
@@ -118,7 +135,7 @@ def _alternative_coefficients(model, data_dir: Path, metrics: Sequence[str]) -> 
     camera = _camera(data_dir)
     return {
         metric: {
-            name: fit_light(spectrum, primaries, LightFitConfig(metric=metric, camera=camera), name=name, warn=False).coeffs  # type: ignore[arg-type]
+            name: fit_light(spectrum, primaries, fit_config(metric, camera), name=name, warn=False).coeffs
             for name, spectrum in lights.items()
         }
         for metric in metrics
@@ -173,7 +190,7 @@ def _camera(data_dir: Path) -> str:
 def light_fits(data_dir: Path, transforms_name: str, metric: str) -> Dict[str, Dict]:
     """Fit of every test light onto the primaries of ``transforms_name``: coefficients and residuals."""
     _, spectra = transforms_primaries(data_dir, transforms_name)
-    config = LightFitConfig(metric=metric, camera=_camera(data_dir))  # type: ignore[arg-type]
+    config = fit_config(metric, _camera(data_dir))
     fits = {}
     for name, spectrum in test_light_spectra(data_dir).items():
         fit = fit_light(spectrum, spectra, config, name=name, warn=False)

@@ -33,6 +33,8 @@ class SceneSpec:
     seed: int = 0
     led_peaks_nm: Optional[Tuple[float, ...]] = None
     samples_per_side: int = 2
+    extra_test_lights: Tuple[str, ...] = ()
+    """Test lights beyond the rig's own (``SynthConfig.extra_test_lights``)."""
 
     @property
     def fluorescent(self) -> bool:
@@ -113,8 +115,12 @@ def _comparison_runs(scene: str, backbone: str, iterations: int, fluorescent: bo
     return runs
 
 
+#: lights users try first on a display capture, outside the non-negative cone of C, M, Y (docs/light_fitting.md)
+DISPLAY_EXTRA_TEST_LIGHTS: Tuple[str, ...] = ("A", "blackbody:3000", "R")
+
+
 def _display(scene: str, resolution: int, train: int, test: int) -> SceneSpec:
-    return SceneSpec(f"{scene}-display", scene, "display", resolution, train, test)
+    return SceneSpec(f"{scene}-display", scene, "display", resolution, train, test, extra_test_lights=DISPLAY_EXTRA_TEST_LIGHTS)
 
 
 def _stage(scene: str, resolution: int, train: int, test: int) -> SceneSpec:

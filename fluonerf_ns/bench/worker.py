@@ -27,7 +27,10 @@ from fluonerf_ns.bench.runner import TrainingRun, prepare_config
 
 def preset_from_json(data: Dict) -> Preset:
     data = dict(data)
-    data["scenes"] = [SceneSpec(**{**s, "led_peaks_nm": tuple(s["led_peaks_nm"]) if s.get("led_peaks_nm") else None}) for s in data["scenes"]]
+    data["scenes"] = [
+        SceneSpec(**{**s, "led_peaks_nm": tuple(s["led_peaks_nm"]) if s.get("led_peaks_nm") else None, "extra_test_lights": tuple(s.get("extra_test_lights", ()))})
+        for s in data["scenes"]
+    ]
     data["runs"] = [RunSpec(**r) for r in data["runs"]]
     data["eval_fractions"] = tuple(data["eval_fractions"])
     return Preset(**data)
@@ -50,6 +53,7 @@ def synth_config(spec: SceneSpec, output_dir: Path):
         seed=spec.seed,
         led_peaks_nm=spec.led_peaks_nm,
         samples_per_side=spec.samples_per_side,
+        extra_test_lights=tuple(spec.extra_test_lights),
         baselines=True,
         progress=False,
         overwrite=True,
@@ -176,7 +180,7 @@ def references(data_dir: Path) -> Dict:
         if not (data_dir / name).is_file():
             continue
         out["fits"][key] = {}
-        for metric in ("response", "spectral"):
+        for metric in ("response", "spectral", "nonnegative_coefficients"):
             result = evaluation.oracle(data_dir, name, metric)
             out[f"oracle_{key}_{metric}"] = result["summary"]
             out["fits"][key][metric] = result["fits"]

@@ -8,14 +8,16 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Dict, Optional, Tuple
+from typing import Dict, Optional, Sequence, Tuple
 
 import numpy as np
 import tyro
 
 from fluonerf_ns.dataparsers.fluonerf_dataparser import parse_lights
 from fluonerf_ns.eval.evaluate import oracle_rows
-from fluonerf_ns.spectra.fitting import LightFitConfig
+from fluonerf_ns.eval.relighting_metrics import _psnr, encode_8bit
+from fluonerf_ns.materials.bispectral import BispectralMaterial
+from fluonerf_ns.spectra.fitting import LightFit, LightFitConfig, fit_light
 
 FITS: Dict[str, LightFitConfig] = {
     "spectral": LightFitConfig(metric="spectral"),
@@ -33,6 +35,30 @@ def fitted_coefficients(data_dir: Path, fit_config: LightFitConfig) -> Dict[str,
 def oracle_by_fit(data_dir: Path, fits: Optional[Dict[str, LightFitConfig]] = None) -> Dict[str, Dict]:
     """{fit name: summary per light} of the oracle for each fit."""
     return {name: oracle_rows(data_dir, fitted_coefficients(data_dir, config))["summary"] for name, config in (fits or FITS).items()}
+
+
+def patch_oracle(
+    target: np.ndarray,
+    primaries: np.ndarray,
+    materials: Sequence[BispectralMaterial],
+    sensitivities: np.ndarray,
+    fit_config: Optional[LightFitConfig] = None,
+    headroom: float = 0.9,
+) -> Tuple[float, LightFit]:
+    """8-bit sRGB PSNR of flat patches relit by a fit, against their exact response under ``target``.
+
+    Each material is a flat patch lit head-on; its exact camera response to a light L is T L (T its
+    transfer matrix, fluorescence included), so the per-primary responses composed with the fitted
+    coefficients give T (Σ_c a_c P_c): what a perfect FluoNeRF would show. Both are exposed so the
+    brightest exact channel is ``headroom`` of full scale. Returns (PSNR in dB, the fit).
+    """
+    fit = fit_light(target, primaries, fit_config, warn=False)
+    transfer = np.stack([m.transfer_matrix(sensitivities) for m in materials])  # [M, 3, N]
+    per_primary = transfer @ np.asarray(primaries, np.float64).T  # [M, 3, C]
+    exact = transfer @ np.asarray(target, np.float64)
+    relit = per_primary @ fit.coeffs
+    exposure = headroom / float(exact.max())
+    return _psnr(encode_8bit(relit, exposure), encode_8bit(exact, exposure)), fit
 
 
 @dataclass

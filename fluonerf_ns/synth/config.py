@@ -48,6 +48,9 @@ class SynthConfig:
     """Display (colour-science name) of the display rig."""
     filtered_lights: bool = False
     """Display rig: also test under the Munsell hues as D65 through filters (not in the primaries' span)."""
+    extra_test_lights: Tuple[str, ...] = ()
+    """More test lights: a rig light by name (display: R, G, B, ...) or a named light (A, D65, blackbody:3000,
+    led:630), shone from the rig's emitters; named lights are scaled to the rig's white on a white reflector."""
     led_peaks_nm: Optional[Tuple[float, ...]] = None
     """Light stage: LED peaks; default: 12 chosen greedily from 16 candidates in 365..660 nm."""
     single_bulb: bool = False
@@ -121,5 +124,6 @@ class SynthConfig:
                 data[key] = Path(data[key])
         if data.get("led_peaks_nm") is not None:
             data["led_peaks_nm"] = tuple(data["led_peaks_nm"])
+        data["extra_test_lights"] = tuple(data.get("extra_test_lights") or ())
         known = set(cls.__dataclass_fields__)
         return cls(**{k: v for k, v in data.items() if k in known})

@@ -36,7 +36,7 @@ from fluonerf_ns.synth.cameras import PinholeCamera, make_camera, orbit_position
 from fluonerf_ns.synth.config import SynthConfig
 from fluonerf_ns.synth.contact_sheet import contact_sheet, srgb_encode
 from fluonerf_ns.synth.render import SceneRaycaster, ViewRender, render_view, scene_transfer
-from fluonerf_ns.synth.rigs import Rig, RigLight, build_rig
+from fluonerf_ns.synth.rigs import Rig, RigLight, add_test_lights, build_rig
 from fluonerf_ns.synth.scenes import MaterialLibrary, Scene, build_scene
 
 GENERATOR_VERSION = "fluonerf-synth 1.0"
@@ -70,6 +70,7 @@ class SynthSetup:
             rig = build_rig("display", sensitivities, display=config.display, filtered_lights=config.filtered_lights)
         else:
             rig = build_rig("lightstage", sensitivities, led_peaks_nm=config.led_peaks_nm, single_bulb=config.single_bulb)
+        add_test_lights(rig, config.extra_test_lights, sensitivities)
         library = MaterialLibrary(
             kind=config.resolved_materials(),
             bispectral_dir=config.bispectral_dir,

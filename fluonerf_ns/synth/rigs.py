@@ -439,6 +439,20 @@ def lightstage_rig(
     )
 
 
+def add_test_lights(rig: Rig, names: Sequence[str], sensitivities: np.ndarray) -> None:
+    """Append test lights to ``rig``: its own lights by name, or named lights (``named_light``) from its
+    emitters, scaled so a white reflector's brightest channel matches the rig's white light."""
+    reference = white_response(rig.light(rig.white_light).spectrum, sensitivities).max()
+    for name in names:
+        if name in rig.test_lights:
+            continue
+        if name not in rig.lights:
+            spectrum = named_light(name)
+            spectrum = spectrum * reference / white_response(spectrum, sensitivities).max()
+            rig.lights[name] = RigLight(name, spectrum, description=f"{name} from the rig's emitters (scaled to {rig.white_light})")
+        rig.test_lights.append(name)
+
+
 def build_rig(name: str, sensitivities: np.ndarray, **kwargs) -> Rig:
     """``display_rig`` or ``lightstage_rig`` by name (keyword arguments go to it)."""
     if name == "display":
