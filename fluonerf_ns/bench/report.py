@@ -30,6 +30,7 @@ CURVE_KEYS = (
 REFERENCE_ROWS = (
     ("oracle_primaries_response", "oracle, response fit"),
     ("oracle_primaries_spectral", "oracle, spectral fit"),
+    ("oracle_primaries_nonnegative_coefficients", "oracle, non-negative coefficients (former default)"),
     ("oracle_rgb_response", "oracle 3 primaries (R,G,B / 3 LEDs), response fit"),
     ("oracle_rgb_spectral", "oracle 3 primaries (R,G,B / 3 LEDs), spectral fit"),
     ("oracle_white_balance", "oracle white balance (exact white image)"),
@@ -70,8 +71,9 @@ def write_csvs(results: Dict, out: Path) -> None:
             summary = run["curve"][-1]["summary"]
             for light, metrics in summary.items():
                 writer.writerow([run["scene"], run["name"], "run", light, *[metrics.get(k, "") for k in CURVE_KEYS]])
-            for light, metrics in run["curve"][-1].get("summary_spectral", {}).items():
-                writer.writerow([run["scene"], run["name"], "run, spectral fit", light, *[metrics.get(k, "") for k in CURVE_KEYS]])
+            for key in [k for k in run["curve"][-1] if k.startswith("summary_")]:
+                for light, metrics in run["curve"][-1][key].items():
+                    writer.writerow([run["scene"], run["name"], f"run, {key[len('summary_'):]} fit", light, *[metrics.get(k, "") for k in CURVE_KEYS]])
         for scene, refs in results["references"].items():
             for key, _ in REFERENCE_ROWS:
                 for light, metrics in refs.get(key, {}).items():
@@ -112,7 +114,9 @@ def markdown_report(results: Dict, findings: List[Dict], title: str) -> str:
             "",
             "PSNR (dB, 8-bit sRGB) per test light; then overall PSNR, on fluorescent pixels, at depth edges and elsewhere, "
             "mean CIEDE2000, and training time (wall / CPU). Test lights are composed with the response-aware fit "
-            "(the data sets' default); rows 'by spectral fit' compose the same renders with the paper's eq. 4 fit.",
+            "(the data sets' default: signed, non-negative composed light); rows 'by <fit> fit' compose the same renders with "
+            "another fit (bench.evaluation.EXTRA_FITS): the paper's eq. 4 (spectral), the former non-negative coefficients, "
+            "signed fits damped by Tikhonov τ.",
             "",
             "| row | " + " | ".join(lights) + " | all | fluor. | edges | non-edges | ΔE00 | iters | train s (wall/CPU) |",
             "|---" * (len(lights) + 8) + "|",
@@ -127,14 +131,14 @@ def markdown_report(results: Dict, findings: List[Dict], title: str) -> str:
                 f"{_num(overall.get('psnr_nonedges'))} | {_num(overall.get('delta_e2000'))} | {point['step']} | "
                 f"{point['train_wall_s']:.0f} / {point['train_cpu_s']:.0f} |"
             )
-        for run in runs:
+        for run, fit in [(r, k[len("summary_"):]) for r in runs for k in r["curve"][-1] if k.startswith("summary_")]:
             point = run["curve"][-1]
-            summary = point.get("summary_spectral")
+            summary = point.get(f"summary_{fit}")
             if not summary or all(abs(summary[l]["psnr"] - point["summary"][l]["psnr"]) < 0.01 for l in summary if np.isfinite(summary[l]["psnr"])):
-                continue  # the spectral fit gives the same lights (e.g. display lights, exact combinations)
+                continue  # this fit gives the same lights (e.g. display lights, exact combinations)
             overall = summary["all"]
             lines.append(
-                f"| {run['name']}, test lights by spectral fit | " + " | ".join(_num(summary[l]["psnr"]) for l in lights)
+                f"| {run['name']}, test lights by {fit} fit | " + " | ".join(_num(summary[l]["psnr"]) for l in lights)
                 + f" | **{_num(overall['psnr'])}** | {_num(overall.get('psnr_fluorescent'))} | {_num(overall.get('psnr_edges'))} | "
                 f"{_num(overall.get('psnr_nonedges'))} | {_num(overall.get('delta_e2000'))} | {point['step']} | |"
             )
