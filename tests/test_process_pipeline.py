@@ -57,7 +57,8 @@ def display_capture(tmp_path_factory):
     from fluonerf_ns.process.synthetic import render_display_capture
 
     root = tmp_path_factory.mktemp("display")
-    capture = render_display_capture(root / "capture", resolution=256, num_views=12, samples_per_side=1)
+    # the ball made purely reflective: a textured, reflective, curved patch candidate besides the flat floor
+    capture = render_display_capture(root / "capture", resolution=256, num_views=12, samples_per_side=1, reflective_ball=True)
     # an under-exposed copy of a frame: registered, but its patch is too dark to calibrate
     _png16(capture.images / "frame_dark.png", _read16(capture.images / "frame_005.png") * 0.004)
     return capture
@@ -73,10 +74,15 @@ def test_display_capture_poses_and_lights(display_capture, tmp_path):
         timeout=SFM_TIMEOUT_S,
     )
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
-    assert "structure from motion registered 13 of 13 images" in result.stdout
+    # frames and the reference view are counted apart
+    assert "structure from motion on 13 frames and the reference view (the sum of the 3 reference images): 14 images" in result.stdout
+    assert "structure from motion registered 13 of 13 frames" in result.stdout
+    assert "reference view: registered by structure from motion" in result.stdout
     assert "superposition error" in result.stdout
     report = json.loads((out / "process_report.json").read_text())
     assert report["sfm"]["registered"] == 13 and report["sfm"]["unregistered"] == []
+    assert report["sfm"]["reference_view_registered"] is True
+    assert report["calibration"]["consistency"]["problems"] == []
     assert report["excluded"]["frame_dark.png"].startswith("patch too dark:")
     assert "excluded frame_dark.png: patch too dark" in result.stdout
 
@@ -97,6 +103,23 @@ def test_display_capture_poses_and_lights(display_capture, tmp_path):
     assert len(parsed.coeffs_by_file) == 12
 
 
+def test_curved_patch_fails_with_a_message_and_writes_nothing(display_capture, tmp_path):
+    capture = display_capture
+    out = tmp_path / "processed"
+    result = run_cli(
+        ["display", "--images", capture.images, "--references", *capture.references,
+         "--patch-box", *capture.curved_patch_box, "--output-dir", out, "--sfm.num-threads", "2"],
+        timeout=SFM_TIMEOUT_S,
+    )
+    assert result.returncode == 2, result.stdout[-3000:] + result.stderr[-3000:]
+    error = result.stderr.strip().splitlines()[-1]
+    assert error.startswith("fluonerf-process: error: the patch calibration contradicts its assumptions: "), error
+    assert "lie off the plane fitted around it" in error and "the patch is not flat" in error
+    assert "The patch must be flat, matte and purely reflective" in error and "--allow-inconsistent" in error
+    assert "Traceback" not in result.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == []  # no data set, no staging folder left
+
+
 def test_too_few_registered_images_fail_with_a_message(tmp_path):
     rng = np.random.default_rng(0)
     images = tmp_path / "images"
@@ -114,7 +137,7 @@ def test_too_few_registered_images_fail_with_a_message(tmp_path):
     )
     assert result.returncode == 2, result.stdout[-2000:] + result.stderr[-2000:]
     assert "fluonerf-process: error: structure from motion registered" in result.stderr
-    assert "of 5 images" in result.stderr
+    assert "of 5 frames" in result.stderr
     assert not (tmp_path / "out" / "transforms.json").exists()
 
 
@@ -125,6 +148,85 @@ def test_no_patch_given_fails_before_any_work(tmp_path):
     with pytest.raises(ProcessError, match=r"no patch given: mark a purely reflective .* --patch-box X0 Y0 X1 Y1"):
         process_display(config)
     assert not (tmp_path / "out").exists()
+
+
+def _small_display_capture(root: Path, size: int = 32):
+    """Three references and four frames of a flat textured scene (no SfM needed to read them)."""
+    rng = np.random.default_rng(4)
+    texture = 0.5 + 0.5 * rng.uniform(size=(size, size, 1))
+    tints = np.array([[0.05, 0.5, 0.4], [0.3, 0.1, 0.4], [0.35, 0.4, 0.05]])
+    references = []
+    for primary, tint in zip("CMY", tints):
+        references.append(root / "refs" / f"ref_{primary}.png")
+        _png16(references[-1], texture * tint)
+    for i in range(4):
+        _png16(root / "images" / f"f{i}.png", (rng.uniform(0.2, 1.0, size=3) @ tints) * texture)
+    return root / "images", references, tints, texture
+
+
+@pytest.mark.parametrize(
+    "case, expected",
+    [
+        ("dark", r"reference M: the patch is too dark \(brightest channel of its mean 0.0000 of full scale, min 0.01\); retake"),
+        ("clipped", r"reference Y: 100.0% of the patch is saturated \(max 1.0%\); retake the reference darker"),
+        ("outside", r"--patch-box 20 20 40 40 is empty or outside the 32×32 reference images"),
+    ],
+)
+def test_bad_reference_patch_fails_before_structure_from_motion(tmp_path, monkeypatch, case, expected):
+    import types
+
+    images, references, tints, texture = _small_display_capture(tmp_path)
+    box = (20, 20, 40, 40) if case == "outside" else (8, 8, 24, 24)
+    if case == "dark":  # the patch lies in M's shadow
+        image = texture * tints[1]
+        image[6:26, 6:26] = 0.0
+        _png16(references[1], image)
+    elif case == "clipped":
+        image = texture * tints[2]
+        image[8:24, 8:24] = 1.0
+        _png16(references[2], image)
+    # the SfM entry point refuses to run: the checks must come first (and pycolmap stays out of this process)
+    sfm = types.ModuleType("fluonerf_ns.process.sfm")
+
+    def run_sfm(*args, **kwargs):
+        raise AssertionError("structure from motion ran before the reference checks")
+
+    sfm.run_sfm = run_sfm
+    monkeypatch.setitem(sys.modules, "fluonerf_ns.process.sfm", sfm)
+    out = tmp_path / "out"
+    with pytest.raises(ProcessError, match=expected):
+        process_display(DisplayConfig(images=images, references=tuple(references), patch_box=box, output_dir=out))
+    assert not out.exists() and [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
+
+
+def test_frames_contradicting_the_patch_fail_the_run_unless_allowed(tmp_path):
+    # per-frame masks (no SfM): two of four frames are lit by something the references cannot explain
+    images, references, tints, texture = _small_display_capture(tmp_path)
+    truth = {}
+    for i, coefficients in enumerate([[0.3, 0.2, 0.5], [0.8, 0.1, 0.0]]):
+        truth[f"f{i}.png"] = coefficients
+        _png16(images / f"f{i}.png", (np.asarray(coefficients) @ tints) * texture)
+    for i in (2, 3):  # a green lamp in the room: outside the references' cone
+        _png16(images / f"f{i}.png", np.array([0.0, 0.6, 0.0]) * texture)
+    (tmp_path / "masks").mkdir()
+    frames = []
+    for i in range(4):
+        cv2.imwrite(str(tmp_path / "masks" / f"f{i}.png"), np.full((32, 32), 255, np.uint8))
+        frames.append({"file_path": f"images/f{i}.png", "transform_matrix": np.eye(4).tolist()})
+    poses = {"camera_model": "OPENCV", "fl_x": 30.0, "fl_y": 30.0, "cx": 16.0, "cy": 16.0, "w": 32, "h": 32, "frames": frames}
+    (tmp_path / "poses.json").write_text(json.dumps(poses))
+    kwargs = dict(images=images, references=tuple(references), patch_box=(0, 0, 32, 32), frame_patch_masks=tmp_path / "masks",
+                  poses=tmp_path / "poses.json", holdout_every=0)
+    with pytest.raises(ProcessError, match=r"the patch calibration contradicts its assumptions: 2 of 4 calibrated frames \(50%, max 20%\) do not follow the fit .*--allow-inconsistent"):
+        process_display(DisplayConfig(output_dir=tmp_path / "a", **kwargs))
+    assert not (tmp_path / "a").exists()
+    report = process_display(DisplayConfig(output_dir=tmp_path / "b", allow_inconsistent=True, **kwargs))
+    assert any("(written anyway: --allow-inconsistent)" in w for w in report["warnings"])
+    assert report["calibration"]["consistency"]["frames_failing"] == ["f2.png", "f3.png"]
+    written = {Path(f["file_path"]).name: f["light"] for f in json.loads((tmp_path / "b" / "transforms.json").read_text())["frames"]}
+    assert set(written) == {"f0.png", "f1.png"}  # the frames themselves stay excluded
+    for name, light in written.items():
+        np.testing.assert_allclose(light, truth[name], atol=2e-4)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -208,6 +310,31 @@ def test_lightstage_capture_lights_and_spectra(lightstage_capture, tmp_path):
     assert meta["test_filenames"] == [frames["frame_005.png"]["file_path"]]
 
 
+def _tree(folder: Path) -> dict:
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_failing_overwrite_leaves_the_old_data_set_intact(lightstage_capture, tmp_path):
+    capture = lightstage_capture
+    out = tmp_path / "processed"
+    kwargs = dict(images=capture.images, primary_spectra=capture.primary_spectra, poses=capture.poses, output_dir=out)
+    process_lightstage(LightStageConfig(sync=capture.sync, target_spectra=(capture.target_spectra,), **kwargs))
+    before = _tree(out)
+    assert {"transforms.json", "process_report.json", "spectra/primaries.csv", "lights/D65.csv", "lights/A.csv"} <= set(before)
+    # a new run that has resampled other spectra (smoothed) and fails afterwards, on a bad sync file
+    bad_sync = tmp_path / "sync.csv"
+    bad_sync.write_text(capture.sync.read_text() + "frame_042,led365,1\n")
+    with pytest.raises(ProcessError, match="the sync file refers to 1 frame"):
+        process_lightstage(LightStageConfig(sync=bad_sync, target_spectra=(capture.target_spectra,), spectrum_smoothing_nm=20.0, overwrite=True, **kwargs))
+    assert _tree(out) == before  # old transforms.json, old CSVs: not one file of the failed run
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["processed", "sync.csv"]  # no staging folder left
+    # the same run on the good sync file replaces the data set
+    process_lightstage(LightStageConfig(sync=capture.sync, target_spectra=(capture.target_spectra,), spectrum_smoothing_nm=20.0, overwrite=True, **kwargs))
+    after = _tree(out)
+    assert after["spectra/primaries.csv"] != before["spectra/primaries.csv"]
+    assert json.loads(after["transforms.json"])["frames"] == json.loads(before["transforms.json"])["frames"]
+
+
 def test_sync_file_referring_to_missing_frames_fails_with_a_message(lightstage_capture, tmp_path):
     capture = lightstage_capture
     sync = tmp_path / "sync.csv"
@@ -248,12 +375,12 @@ def test_images_of_one_viewpoint_share_one_grey_copy_of_their_sum(tmp_path):
                               viewpoint_pattern=r"^(v\d+)_", output_dir=tmp_path / "out")
     processor = LightStageProcessor(config)
     processor.validate()
-    processor.out.mkdir(parents=True)
+    processor.work.mkdir(parents=True)
     processor.collect()
     processor.load_spectra()
     processor.precheck()
     processor.prepare_images()
-    greys = sorted((tmp_path / "out" / "colmap" / "images").iterdir())
+    greys = sorted((processor.work / "colmap" / "images").iterdir())
     assert [g.name for g in greys] == ["view00000_v0.png", "view00001_v1.png", "view00002_v2.png"]
     assert {f.view_id for f in processor.frames} == {"v0", "v1", "v2"}
     total = sum(read_capture(tmp_path / "images" / f"v1_{led}.png", "linear")[0].astype(np.float64) for led in ("uv", "red", "green"))

@@ -427,3 +427,56 @@ def test_downscale_averages_in_linear_light_and_keeps_clipping(tmp_path):
     assert written["fl_x"] == 5.0 and written["cx"] == 2.0 and written["w"] == 4
     in_place = downscale_dataset(DownscaleConfig(data=data, factor=2))
     assert (in_place / "a.png").is_file() and in_place.name == "images_2"
+
+
+def _two_frame_dataset(root: Path) -> Path:
+    data = root / "data"
+    (data / "images").mkdir(parents=True)
+    rng = np.random.default_rng(3)
+    frames = []
+    for name in ("a.png", "b.png"):
+        _png16(data / "images" / name, rng.uniform(0.1, 0.8, size=(16, 16, 3)))
+        frames.append({"file_path": f"images/{name}", "transform_matrix": np.eye(4).tolist(), "light": "C"})
+    meta = {"camera_model": "OPENCV", "fl_x": 10.0, "fl_y": 10.0, "cx": 8.0, "cy": 8.0, "w": 16, "h": 16,
+            "primaries": ["C", "M", "Y"], "frames": frames}
+    (data / "transforms.json").write_text(json.dumps(meta))
+    return data
+
+
+def test_in_place_downscale_rewrites_a_truncated_file_from_an_earlier_crash(tmp_path, capsys):
+    from fluonerf_ns.process.tools import DownscaleConfig, downscale_dataset
+
+    data = _two_frame_dataset(tmp_path)
+    folder = downscale_dataset(DownscaleConfig(data=data, factor=2))
+    complete = (folder / "a.png").read_bytes()
+    (folder / "a.png").write_bytes(complete[: len(complete) // 2])  # what a crash during a plain write leaves
+    (folder / "b.png").write_bytes(b"\x89PNG\r\n")
+    downscale_dataset(DownscaleConfig(data=data, factor=2))  # no --overwrite: only bad files are redone
+    assert "a.png: incomplete or of another size" in capsys.readouterr().out
+    assert (folder / "a.png").read_bytes() == complete
+    small, _ = read_capture(folder / "b.png", "linear")
+    expected, _ = read_capture(data / "images" / "b.png", "linear")
+    np.testing.assert_allclose(small, expected.reshape(8, 2, 8, 2, 3).mean(axis=(1, 3)), atol=1 / 65535)
+
+
+def test_interrupted_downscale_leaves_no_truncated_file(tmp_path, monkeypatch):
+    import fluonerf_ns.process.tools as tools
+
+    data = _two_frame_dataset(tmp_path)
+    real_imwrite, calls = cv2.imwrite, []
+
+    def imwrite_then_die(path, image, *args):
+        # the second image is cut off half-way through the write, as a killed process would leave it
+        calls.append(path)
+        if len(calls) == 2:
+            real_imwrite(path, image)
+            Path(path).write_bytes(Path(path).read_bytes()[:40])
+            raise KeyboardInterrupt
+        return real_imwrite(path, image, *args)
+
+    monkeypatch.setattr(tools.cv2, "imwrite", imwrite_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        tools.downscale_dataset(tools.DownscaleConfig(data=data, factor=2))
+    folder = data / "images_2"
+    assert sorted(p.name for p in folder.iterdir()) == ["a.png"]  # b.png neither truncated nor a temporary left over
+    assert tools.is_complete_image(folder / "a.png", (8, 8))

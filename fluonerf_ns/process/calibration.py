@@ -168,6 +168,32 @@ class PatchPlane:
     num_inliers: int
     dilation_px: int
     rms_distance: float
+    """RMS distance of the RANSAC inliers to the plane (SfM world units)."""
+    scale: float = 1.0
+    """Median distance of the points from the reference camera (to make distances relative)."""
+    num_in_patch: int = 0
+    """Of ``num_points``, those observed inside the patch itself (the rest come from growing the mask)."""
+    num_in_patch_off_plane: int = 0
+    """Of ``num_in_patch``, those farther from the plane than the RANSAC threshold: the patch is not on that plane."""
+
+    @property
+    def off_plane_fraction(self) -> float:
+        """Share of the points used that are not on the plane (RANSAC outliers)."""
+        return 1.0 - self.num_inliers / max(self.num_points, 1)
+
+    @property
+    def in_patch_off_plane_fraction(self) -> Optional[float]:
+        """Share of the points seen inside the patch that are off the plane (None: no point inside it)."""
+        return self.num_in_patch_off_plane / self.num_in_patch if self.num_in_patch else None
+
+    def to_json(self) -> dict:
+        return {
+            "points": self.num_points, "inliers": self.num_inliers, "dilation_px": self.dilation_px,
+            "rms_distance_relative": self.rms_distance / max(self.scale, 1e-12),
+            "off_plane_fraction": self.off_plane_fraction,
+            "points_in_patch": self.num_in_patch, "points_in_patch_off_plane": self.num_in_patch_off_plane,
+            "in_patch_off_plane_fraction": self.in_patch_off_plane_fraction,
+        }
 
 
 def fit_patch_plane(
@@ -231,7 +257,14 @@ def fit_patch_plane(
     normal = vt[-1]
     offset = float(normal @ centroid)
     rms = float(np.sqrt(np.mean((inlier_points @ normal - offset) ** 2)))
-    return PatchPlane(normal, offset, int(len(points)), int(best_inliers.sum()), int(dilation), rms)
+    # the points seen on the patch itself must lie on the plane too (not so on a curved patch whose
+    # grown mask reached the floor around it)
+    in_patch = mask[rows, cols].astype(bool) & inside_image
+    off_plane = np.abs(observed_xyz[in_patch] @ normal - offset) >= threshold
+    return PatchPlane(
+        normal, offset, int(len(points)), int(best_inliers.sum()), int(dilation), rms, scale,
+        int(in_patch.sum()), int(off_plane.sum()),
+    )
 
 
 class PatchTransfer:
@@ -297,6 +330,16 @@ class CalibrationLimits:
     """Exclude a frame whose patch colour is not a non-negative combination of the references' within this relative residual."""
     warn_inconsistency: float = 0.25
     """Warn when the per-pixel fit of the patch (references combined with the frame's coefficients) is off by more than this (RMS, relative): occlusion, a misplaced patch or a non-reflective one."""
+    max_inconsistent_fraction: float = 0.2
+    """Fail the run when more than this share of the calibrated frames fails a consistency check (per-pixel fit
+    above --limits.warn-inconsistency, or residual above --limits.max-residual)."""
+    max_plane_off_fraction: float = 0.5
+    """Fail the run when more than this share of the SfM points the patch plane was fitted to lies off that plane."""
+    max_patch_points_off_plane: float = 0.3
+    """Fail the run when more than this share of the SfM points seen on the patch itself lies off the fitted plane
+    (a curved patch, whose grown mask found the floor around it)."""
+    min_patch_points: int = 5
+    """... judged only with at least this many points on the patch (a texture-less card has none)."""
 
 
 @dataclass
@@ -502,6 +545,48 @@ def load_frame_mask(directory: Path, image_name: str, shape: Tuple[int, int]) ->
                 raise ProcessError(f"{path}: patch mask is {image.shape[1]}×{image.shape[0]}, the image {shape[1]}×{shape[0]}")
             return image > 0
     return None
+
+
+PATCH_ADVICE = (
+    "The patch must be flat, matte and purely reflective (a grey card, matte paper without optical brightener, "
+    "a painted tile), lit like the scene and seen unshadowed by every frame: choose such a patch (--patch-box or "
+    "--patch-mask), or give per-frame masks with --frame-patch-masks DIR"
+)
+
+
+def consistency_report(lights: Dict[str, FrameLight], plane: Optional[PatchPlane], limits: CalibrationLimits) -> Dict[str, object]:
+    """The run-level checks of a calibration: how many frames contradict the fit, and whether the patch is on its plane."""
+    checked = [l for l in lights.values() if l.residual is not None]
+    failing = [
+        l.name for l in checked
+        if l.residual > limits.max_residual or (l.inconsistency is not None and l.inconsistency > limits.warn_inconsistency)
+    ]
+    share = len(failing) / len(checked) if checked else 0.0
+    problems = []
+    if checked and share > limits.max_inconsistent_fraction:
+        problems.append(
+            f"{len(failing)} of {len(checked)} calibrated frames ({share:.0%}, max {limits.max_inconsistent_fraction:.0%}) "
+            f"do not follow the fit (per-pixel inconsistency above {limits.warn_inconsistency:.0%} or residual above "
+            f"{limits.max_residual:.0%})"
+        )
+    report: Dict[str, object] = {"frames_checked": len(checked), "frames_failing": failing, "failing_fraction": share}
+    if plane is not None:
+        report["plane_off_fraction"] = plane.off_plane_fraction
+        report["patch_points_off_plane_fraction"] = plane.in_patch_off_plane_fraction
+        if plane.off_plane_fraction > limits.max_plane_off_fraction:
+            problems.append(
+                f"{plane.num_points - plane.num_inliers} of the {plane.num_points} structure-from-motion points at the "
+                f"patch lie off its fitted plane ({plane.off_plane_fraction:.0%}, max {limits.max_plane_off_fraction:.0%})"
+            )
+        off = plane.in_patch_off_plane_fraction
+        if off is not None and plane.num_in_patch >= limits.min_patch_points and off > limits.max_patch_points_off_plane:
+            problems.append(
+                f"{plane.num_in_patch_off_plane} of the {plane.num_in_patch} structure-from-motion points seen on the patch "
+                f"itself lie off the plane fitted around it ({off:.0%}, max {limits.max_patch_points_off_plane:.0%}): "
+                "the patch is not flat"
+            )
+    report["problems"] = problems
+    return report
 
 
 def summarise(lights: Dict[str, FrameLight]) -> Dict[str, object]:

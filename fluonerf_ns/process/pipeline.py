@@ -9,6 +9,11 @@ Output folder::
     <out>/images/<stem>.png      16-bit linear PNGs converted from camera RAW files (RAW input only)
     <out>/colmap/                the grey copies SfM ran on, its database and sparse model
     <out>/sparse_pc.ply          the SfM points in the data set's world (for splatfacto-style seeding)
+
+The run writes into a staging folder beside the output folder (``.<name>.fluonerf-process-<pid>``)
+and moves its files into the output folder only when everything succeeded, transforms.json last:
+a failed run (or an ``--overwrite`` that fails) leaves the previous data set as it was, and no
+new file beside an old transforms.json.
 """
 
 from __future__ import annotations
@@ -139,7 +144,7 @@ class CaptureConfig:
     max_superposition_error: float = 0.05
     """Fail when the superposition check's error under the chosen encoding exceeds this."""
     overwrite: bool = False
-    """Replace the output folder's data set files."""
+    """Replace the output folder's data set files (only once the new data set is complete)."""
 
 
 @dataclass(kw_only=True)
@@ -161,6 +166,9 @@ class DisplayConfig(CaptureConfig):
     include_references: bool = False
     """Also train on the reference images (lights: one primary each)."""
     limits: cal.CalibrationLimits = field(default_factory=cal.CalibrationLimits)
+    allow_inconsistent: bool = False
+    """Write the data set even when the calibration's consistency checks fail (--limits.max-inconsistent-fraction,
+    the patch plane's checks): only if you know the patch is flat and purely reflective and the failures have another cause."""
 
 
 @dataclass(kw_only=True)
@@ -208,6 +216,9 @@ class Processor:
     def __init__(self, config: CaptureConfig):
         self.config = config
         self.out = Path(config.output_dir).resolve()
+        """The output folder (what transforms.json's paths are relative to)."""
+        self.work = self.out.parent / f".{self.out.name}.fluonerf-process-{os.getpid()}"
+        """The staging folder every file is written to until the run succeeded."""
         self.report: Dict[str, object] = {"warnings": [], "excluded": {}, "timings_s": {}}
         self.frames: List[Frame] = []
         self.references: List[Frame] = []
@@ -296,7 +307,7 @@ class Processor:
     def prepare_images(self) -> None:
         """Convert RAW files, count clipped pixels, write the grey copies SfM runs on."""
         started = time.perf_counter()
-        grey_dir = self.out / "colmap" / "images"
+        grey_dir = self.work / "colmap" / "images"
         if grey_dir.exists():
             shutil.rmtree(grey_dir)
         grey_dir.mkdir(parents=True)
@@ -308,7 +319,7 @@ class Processor:
         for frame in self.frames + self.references:
             if is_raw(frame.source):
                 linear = read_encoded(frame.source)
-                converted = self.out / ("images" if frame.reference is None else "references") / f"{frame.source.stem}.png"
+                converted = self.work / ("images" if frame.reference is None else "references") / f"{frame.source.stem}.png"
                 converted.parent.mkdir(parents=True, exist_ok=True)
                 write_linear_png16(converted, linear)
                 frame.data_path = converted
@@ -368,7 +379,11 @@ class Processor:
         return {}
 
     def sfm_extra_images(self) -> List[str]:
+        """Grey copies SfM registers besides the frames (written into the colmap images folder)."""
         return []
+
+    def sfm_extra_description(self) -> str:
+        return ""
 
     def solve_poses(self) -> None:
         config = self.config
@@ -378,9 +393,11 @@ class Processor:
         from fluonerf_ns.process.sfm import run_sfm
 
         started = time.perf_counter()
-        names = list(dict.fromkeys(f.grey_name for f in self.frames)) + self.sfm_extra_images()
-        log(f"structure from motion on {len(names)} images ...")
-        result = run_sfm(self.out / "colmap" / "images", names, self.out / "colmap", config.sfm.options())
+        frame_names = list(dict.fromkeys(f.grey_name for f in self.frames))
+        extra = self.sfm_extra_images()
+        what = f"{len(frame_names)} viewpoints ({len(self.frames)} frames)" if config.viewpoint_pattern else f"{len(frame_names)} frames"
+        log(f"structure from motion on {what}" + (f" and {self.sfm_extra_description()}" if extra else "") + f": {len(frame_names) + len(extra)} images ...")
+        result = run_sfm(self.work / "colmap" / "images", frame_names + extra, self.work / "colmap", config.sfm.options())
         self.sfm = result
         for frame in self.frames:
             w2c = result.cam_from_world.get(frame.grey_name)
@@ -402,13 +419,13 @@ class Processor:
         }
         self.report["timings_s"]["sfm"] = time.perf_counter() - started
         log(
-            f"structure from motion registered {len(registered)} of {total} images "
+            f"structure from motion registered {len(registered)} of {total} frames "
             f"({len(result.points_xyz)} points, reprojection error {result.mean_reprojection_error_px:.2f} px)"
         )
         if len(registered) < need:
             shown = ", ".join(missing[:10]) + (f" and {len(missing) - 10} more" if len(missing) > 10 else "")
             raise ProcessError(
-                f"structure from motion registered only {len(registered)} of {total} images (need at least {need}: "
+                f"structure from motion registered only {len(registered)} of {total} frames (need at least {need}: "
                 f"--min-registered {config.min_registered}, --min-registered-fraction {config.min_registered_fraction}); "
                 f"not registered: {shown}. "
                 + ("No image pair had enough matches to start a reconstruction. " if result.camera is None else "")
@@ -461,7 +478,7 @@ class Processor:
 
     def write_point_cloud(self, points_colmap: np.ndarray) -> None:
         points = colmap_world_to_nerfstudio(points_colmap) @ self.world_rotation.T
-        with open(self.out / "sparse_pc.ply", "w") as handle:
+        with open(self.work / "sparse_pc.ply", "w") as handle:
             handle.write(
                 f"ply\nformat ascii 1.0\nelement vertex {len(points)}\nproperty float x\nproperty float y\n"
                 "property float z\nproperty uint8 red\nproperty uint8 green\nproperty uint8 blue\nend_header\n"
@@ -489,7 +506,7 @@ class Processor:
             self.primary_spectra = np.stack([measured.spectra[measured.names.index(p)] for p in self.primaries])
             if np.any(self.primary_spectra.max(axis=1) <= 0):
                 raise ProcessError(f"{config.primary_spectra}: a primary's spectrum is zero everywhere")
-            write_spectra_csv(self.out / "spectra" / "primaries.csv", self.primaries, self.primary_spectra)
+            write_spectra_csv(self.work / "spectra" / "primaries.csv", self.primaries, self.primary_spectra)
             self.report["primary_spectra"] = {"file": str(config.primary_spectra), "measured_range_nm": measured.measured_range_nm, "measured_step_nm": measured.measured_step_nm}
         targets: Dict[str, np.ndarray] = {}
         for path in config.target_spectra:
@@ -506,7 +523,7 @@ class Processor:
         fits = {}
         for name, spectrum in targets.items():
             file_name = f"lights/{safe_name(name)}.csv"
-            write_spectra_csv(self.out / file_name, [name], spectrum[None])
+            write_spectra_csv(self.work / file_name, [name], spectrum[None])
             self.relight[name] = {"spectrum": file_name}
             from fluonerf_ns.spectra.fitting import fit_light
 
@@ -545,7 +562,11 @@ class Processor:
         }
 
     def file_path(self, frame: Frame) -> str:
-        return Path(os.path.relpath(frame.data_path.resolve(), self.out)).as_posix()
+        """The frame's image relative to the output folder (files staged in the work folder: where they will be)."""
+        path = frame.data_path.resolve()
+        if path.is_relative_to(self.work):
+            path = self.out / path.relative_to(self.work)
+        return Path(os.path.relpath(path, self.out)).as_posix()
 
     def write(self) -> Path:
         kept = [f for f in self.frames + self.references if f.excluded is None and f.c2w is not None and f.light is not None]
@@ -577,33 +598,84 @@ class Processor:
             data["applied_transform"] = self.report["poses"]["applied_transform"]
         data.update(self.splits(kept))
         data["fluonerf_process"] = {"report": "process_report.json", "frames_kept": len(kept), "frames_excluded": len(self.report["excluded"])}
-        path = self.out / "transforms.json"
-        path.write_text(json.dumps(data, indent=2))
+        (self.work / "transforms.json").write_text(json.dumps(data, indent=2))
         self.report["frames_written"] = len(kept)
-        (self.out / "process_report.json").write_text(json.dumps(self.report, indent=2, default=_json_default))
-        return path
+        return self.out / "transforms.json"
 
     def run(self) -> Dict[str, object]:
+        """Validate, check the inputs that need no poses, then SfM, lights, and write: all or nothing."""
         started = time.perf_counter()
         self.validate()
-        self.out.mkdir(parents=True, exist_ok=True)
+        remove_stale_staging(self.out)
+        self.work.mkdir(parents=True)
         try:
             self.collect()
             self.load_spectra()
-            self.precheck()
-            self.prepare_images()
+            self.precheck()  # everything the references and light inputs alone can refuse, before the slow steps
             self.check_linearity()
+            self.prepare_images()
             self.solve_poses()
             self.solve_lights()
             path = self.write()
-        except ProcessError as error:  # keep what was learned, for diagnosis
-            self.report["error"] = str(error)
-            (self.out / "process_report.json").write_text(json.dumps(self.report, indent=2, default=_json_default))
-            raise
-        self.report["timings_s"]["total"] = time.perf_counter() - started
-        (self.out / "process_report.json").write_text(json.dumps(self.report, indent=2, default=_json_default))
+            self.report["timings_s"]["total"] = time.perf_counter() - started
+            (self.work / "process_report.json").write_text(json.dumps(self.report, indent=2, default=_json_default))
+            publish(self.work, self.out)
+        finally:
+            if self.work.exists():
+                shutil.rmtree(self.work, ignore_errors=True)
         log(f"wrote {path}: {self.report['frames_written']} frames, {len(self.report['excluded'])} excluded")
         return self.report
+
+
+STAGING_PATTERN = re.compile(r"^\.(?P<name>.+)\.fluonerf-process-(?P<pid>\d+)$")
+
+#: output sub-folders that belong to one run as a whole (replaced, not merged)
+_REPLACED_FOLDERS = ("colmap",)
+
+
+def remove_stale_staging(out: Path) -> None:
+    """Remove staging folders of runs on ``out`` that were killed (their process is gone)."""
+    if not out.parent.is_dir():
+        return
+    for entry in out.parent.iterdir():
+        match = STAGING_PATTERN.match(entry.name)
+        if match is None or match["name"] != out.name or not entry.is_dir():
+            continue
+        try:
+            os.kill(int(match["pid"]), 0)
+            continue  # still running
+        except ProcessLookupError:
+            pass
+        except PermissionError:
+            continue
+        shutil.rmtree(entry, ignore_errors=True)
+
+
+def publish(work: Path, out: Path) -> None:
+    """Move a complete staged data set into ``out``: the old transforms.json goes first, the new one comes last.
+
+    Files are merged into ``out`` (it may hold the capture's own images or spectra), each by an atomic
+    rename; so at no moment does a transforms.json sit beside files of another run.
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "transforms.json").unlink(missing_ok=True)
+    for entry in sorted(work.iterdir()):
+        if entry.name == "transforms.json":
+            continue
+        target = out / entry.name
+        if entry.is_dir() and entry.name in _REPLACED_FOLDERS:
+            if target.exists():
+                shutil.rmtree(target)
+            os.replace(entry, target)
+        elif entry.is_dir():
+            for path in sorted(entry.rglob("*")):
+                if path.is_file():
+                    destination = target / path.relative_to(entry)
+                    destination.parent.mkdir(parents=True, exist_ok=True)
+                    os.replace(path, destination)
+        else:
+            os.replace(entry, target)
+    os.replace(work / "transforms.json", out / "transforms.json")
 
 
 def safe_name(name: str) -> str:
@@ -628,6 +700,12 @@ class DisplayProcessor(Processor):
     """C = 3: lights calibrated on a reflective patch against reference images (the paper's eq. 3)."""
 
     config: DisplayConfig
+
+    def __init__(self, config: DisplayConfig):
+        super().__init__(config)
+        self.patch: Optional[np.ndarray] = None
+        """The patch on the reference images [H, W] (set by ``precheck``)."""
+        self.reference: Optional[cal.ReferencePatch] = None
 
     @property
     def primaries(self) -> List[str]:
@@ -660,11 +738,19 @@ class DisplayProcessor(Processor):
             )
 
     def precheck(self) -> None:
-        import cv2
-
-        first = cv2.imread(str(self.references[0].source), cv2.IMREAD_UNCHANGED) if not is_raw(self.references[0].source) else None
-        if first is not None:
-            self.reference_mask(first.shape[1], first.shape[0])  # fail early on a bad box or mask
+        """The patch on the references: inside them, bright enough and unclipped in each (before any SfM)."""
+        loaded = [(r.reference, *self.read(r)) for r in self.references]
+        sizes = {image.shape[:2] for _, image, _ in loaded}
+        if len(sizes) > 1:
+            shown = ", ".join(f"{r.name} {image.shape[1]}×{image.shape[0]}" for r, (_, image, _) in zip(self.references, loaded))
+            raise ProcessError(f"the reference images differ in size ({shown}); take them with one camera from one viewpoint")
+        height, width = loaded[0][1].shape[:2]
+        self.patch = self.reference_mask(width, height)
+        self.reference = cal.reference_patch(loaded, self.patch, self.config.limits)
+        log(
+            "reference patch ({} px): ".format(int(self.patch.sum()))
+            + ", ".join(f"{n} mean {np.round(st.mean, 4).tolist()}" for n, st in zip(self.reference.names, self.reference.stats))
+        )
 
     def reference_mask(self, width: int, height: int) -> np.ndarray:
         config = self.config
@@ -692,13 +778,18 @@ class DisplayProcessor(Processor):
             image, valid = self.read(reference)
             total = image.astype(np.float64) if total is None else total + image
             valid_all = valid if valid_all is None else valid_all & valid
-        cv2.imwrite(str(self.out / "colmap" / "images" / REFERENCE_GREY_NAME), sfm_grey(total, valid_all))
+        cv2.imwrite(str(self.work / "colmap" / "images" / REFERENCE_GREY_NAME), sfm_grey(total, valid_all))
         return [REFERENCE_GREY_NAME]
+
+    def sfm_extra_description(self) -> str:
+        return f"the reference view (the sum of the {len(self.references)} reference images)"
 
     def solve_poses(self) -> None:
         super().solve_poses()
         if self.sfm is not None:
             w2c = self.sfm.cam_from_world.get(REFERENCE_GREY_NAME)
+            self.report["sfm"]["reference_view_registered"] = w2c is not None
+            log(f"reference view: {'registered' if w2c is not None else 'NOT registered'} by structure from motion")
             if w2c is None:
                 if self.config.frame_patch_masks is None:
                     raise ProcessError(
@@ -714,15 +805,8 @@ class DisplayProcessor(Processor):
     def solve_lights(self) -> None:
         config = self.config
         started = time.perf_counter()
-        loaded = [(r.reference, *self.read(r)) for r in self.references]
-        height, width = loaded[0][1].shape[:2]
-        mask = self.reference_mask(width, height)
-        reference = cal.reference_patch(loaded, mask, config.limits)
-        log(
-            "reference patch ({} px): ".format(int(mask.sum()))
-            + ", ".join(f"{n} mean {np.round(s.mean, 4).tolist()}" for n, s in zip(reference.names, reference.stats))
-        )
-        transfer = None
+        mask, reference = self.patch, self.reference
+        transfer, plane = None, None
         calibration: Dict[str, object] = {"patch_pixels": int(mask.sum()), "references": {n: asdict(s) for n, s in zip(reference.names, reference.stats)}}
         if config.frame_patch_masks is None:
             K, dist = self.sfm.camera.opencv()
@@ -730,11 +814,12 @@ class DisplayProcessor(Processor):
             xy, xyz, _ = self.sfm.observations[REFERENCE_GREY_NAME]
             centre = -w2c[:3, :3].T @ w2c[:3, 3]
             plane = cal.fit_patch_plane(mask, xy, xyz, centre)
-            calibration["plane"] = {
-                "points": plane.num_points, "inliers": plane.num_inliers, "dilation_px": plane.dilation_px,
-                "rms_distance_relative": plane.rms_distance / max(float(np.median(np.linalg.norm(xyz - centre, axis=1))), 1e-12),
-            }
-            log(f"patch plane from {plane.num_inliers} of {plane.num_points} SfM points" + (f" (mask grown by {plane.dilation_px} px)" if plane.dilation_px else ""))
+            calibration["plane"] = plane.to_json()
+            log(
+                f"patch plane from {plane.num_inliers} of {plane.num_points} SfM points"
+                + (f" (mask grown by {plane.dilation_px} px)" if plane.dilation_px else "")
+                + f"; {plane.num_in_patch_off_plane} of the {plane.num_in_patch} points seen on the patch itself lie off it"
+            )
             transfer = cal.PatchTransfer(mask, w2c, K, dist, plane)
         lights: Dict[str, cal.FrameLight] = {}
         for frame in self.frames:
@@ -775,6 +860,23 @@ class DisplayProcessor(Processor):
             f"calibrated {calibration['kept']} of {calibration['frames']} frames"
             + (f"; residual mean {residual['mean']:.2%}, max {residual['max']:.2%}" if residual else "")
         )
+        self.check_consistency(lights, plane)
+
+    def check_consistency(self, lights: Dict[str, "cal.FrameLight"], plane: Optional["cal.PatchPlane"]) -> None:
+        """Fail when the calibration contradicts its assumptions (a curved, glossy, fluorescent or shadowed patch)."""
+        config = self.config
+        consistency = cal.consistency_report(lights, plane, config.limits)
+        self.report["calibration"]["consistency"] = consistency
+        if not consistency["problems"]:
+            return
+        message = (
+            "the patch calibration contradicts its assumptions: " + "; ".join(consistency["problems"]) + ". "
+            + cal.PATCH_ADVICE
+        )
+        if config.allow_inconsistent:
+            self.warn(message.replace(cal.PATCH_ADVICE, "").strip() + " (written anyway: --allow-inconsistent)")
+            return
+        raise ProcessError(message + "; or pass --allow-inconsistent to write the data set anyway")
 
 
 # ---------------------------------------------------------------------------------------------

@@ -51,20 +51,36 @@ def _world_points(view: ViewRender) -> np.ndarray:
 
 def floor_patch_box(view: ViewRender, size: int, point: np.ndarray = FLOOR_PATCH_POINT) -> Tuple[int, int, int, int]:
     """A size × size box (x0, y0, x1, y1) of lit, non-fluorescent floor near ``point`` in a rendered view."""
-    camera = view.camera
     world = _world_points(view)
-    finite = np.isfinite(view.depth)
-    floor = finite & (np.abs(world[..., 2]) < 1e-3) & (view.fluorescent_fraction == 0) & ~view.edge_mask(radius=1)
+    floor = np.isfinite(view.depth) & (np.abs(world[..., 2]) < 1e-3)
+    return _box_on(view, floor, size, point, "lit reflective floor")
+
+
+def sphere_patch_box(view: ViewRender, centre: Sequence[float], radius: float, size: int) -> Tuple[int, int, int, int]:
+    """A size × size box of lit, non-fluorescent surface of a sphere (e.g. woodwork's knob): a curved patch."""
+    world = _world_points(view)
+    distance = np.linalg.norm(world - np.asarray(centre, float), axis=-1)
+    on_sphere = np.isfinite(view.depth) & (np.abs(distance - radius) < 0.02 * radius)
+    return _box_on(view, on_sphere, size, np.asarray(centre, float), "lit reflective sphere")
+
+
+#: cube-and-ball's ball (centre, radius; fluonerf_ns/synth/scenes.py)
+CUBE_AND_BALL_BALL = (np.array([0.3, -0.08, 0.2]), 0.2)
+
+
+def _box_on(view: ViewRender, surface: np.ndarray, size: int, point: np.ndarray, what: str) -> Tuple[int, int, int, int]:
+    """The size × size box fully on lit, non-fluorescent pixels of ``surface`` whose centre is nearest ``point``'s image."""
+    camera = view.camera
+    surface = surface & (view.fluorescent_fraction == 0) & ~view.edge_mask(radius=1)
     coverage = view.coverage["rig"].sum(axis=0)
-    if floor.any():
-        floor &= coverage > 0.5 * np.median(coverage[floor])
-    # candidate boxes fully on the floor, by an integral image
-    integral = np.pad(floor.astype(np.int64).cumsum(0).cumsum(1), ((1, 0), (1, 0)))
-    h, w = floor.shape
+    if surface.any():
+        surface &= coverage > 0.5 * np.median(coverage[surface])
+    # candidate boxes fully on the surface, by an integral image
+    integral = np.pad(surface.astype(np.int64).cumsum(0).cumsum(1), ((1, 0), (1, 0)))
     full = integral[size:, size:] - integral[:-size, size:] - integral[size:, :-size] + integral[:-size, :-size]
     ok = full == size * size  # [h - size + 1, w - size + 1], indexed by the box's top-left corner
     if not ok.any():
-        raise RuntimeError(f"no {size}×{size} box of lit reflective floor in the reference view")
+        raise RuntimeError(f"no {size}×{size} box of {what} in the reference view")
     w2c = np.linalg.inv(camera.camera_to_world)
     p = w2c[:3, :3] @ point + w2c[:3, 3]
     u = camera.fl_x * p[0] / -p[2] + camera.cx - 0.5
@@ -115,6 +131,8 @@ class DisplayCapture:
     reference_white: Path
     patch_box: Tuple[int, int, int, int]
     truth: Path
+    curved_patch_box: Optional[Tuple[int, int, int, int]] = None
+    """With ``reflective_ball``: a box on the ball, a reflective but curved patch (which the patch transfer cannot handle)."""
 
 
 def random_mixtures(rng: np.random.Generator, count: int, num_primaries: int, low: float = 0.35, high: float = 1.0) -> np.ndarray:
@@ -139,12 +157,22 @@ def render_display_capture(
     srgb: bool = False,
     coefficients: Optional[np.ndarray] = None,
     progress: bool = False,
+    reflective_ball: bool = False,
 ) -> DisplayCapture:
-    """Render a display capture (see the module docstring); ``patch_size`` 0: an eighth of the resolution."""
+    """Render a display capture (see the module docstring); ``patch_size`` 0: an eighth of the resolution.
+
+    ``reflective_ball`` (cube-and-ball): the ball's fluorescent base becomes the cube's white paper, so
+    the ball is a purely reflective, textured sphere; ``curved_patch_box`` then marks a box on it.
+    """
     out = Path(out)
     config = SynthConfig(scene=scene, rig="display", resolution=resolution, num_train_views=num_views, num_test_views=1,
                          samples_per_side=samples_per_side, seed=seed, progress=False, contact_sheet=False)
     setup = SynthSetup.from_config(config)
+    if reflective_ball:
+        objects = {o.name: o for o in setup.scene.objects}
+        if "ball" not in objects or "cube" not in objects:
+            raise ValueError(f"reflective_ball needs the cube-and-ball scene, not {scene!r}")
+        objects["ball"].base_material = objects["cube"].base_material  # white paper: purely reflective
     rig = setup.rig
     rng = np.random.default_rng([seed, 7])
     if coefficients is None:
@@ -164,6 +192,7 @@ def render_display_capture(
     ref_stack = ref_view.images(rig.primary_spectra)
     white = ref_view.image(rig.light("W").spectrum)
     box = floor_patch_box(ref_view, patch_size or max(8, resolution // 8))
+    curved_box = sphere_patch_box(ref_view, *CUBE_AND_BALL_BALL, size=max(4, resolution // 6)) if reflective_ball else None
     exposure = headroom / max(max(float(f.max()) for f in frames.values()), float(ref_stack.max()), float(white.max()))
     write = _write_srgb8 if srgb else _write_png16
     suffix = ".png"
@@ -187,10 +216,11 @@ def render_display_capture(
         "coefficients": {name: coefficients[i].tolist() for i, name in enumerate(frames)},
         "reference_camera": ref_camera.camera_to_world.tolist(),
         "patch_box": list(box),
+        "curved_patch_box": None if curved_box is None else list(curved_box),
         "encoding": "srgb" if srgb else "linear",
     }
     (out / "truth.json").write_text(json.dumps(truth, indent=2))
-    return DisplayCapture(out, out / "images", references, white_path, box, out / "truth.json")
+    return DisplayCapture(out, out / "images", references, white_path, box, out / "truth.json", curved_box)
 
 
 def render_references(data: Path, out: Path, patch_size: int = 0, azimuth_deg: float = 8.0) -> Dict[str, object]:
@@ -305,6 +335,7 @@ def main() -> None:
     display.add_argument("--samples-per-side", type=int, default=1)
     display.add_argument("--seed", type=int, default=0)
     display.add_argument("--srgb", action="store_true")
+    display.add_argument("--reflective-ball", action="store_true", help="a purely reflective ball, and a curved patch box on it")
     stage = sub.add_parser("lightstage", help="render a light-stage capture")
     stage.add_argument("--out", type=Path, required=True)
     stage.add_argument("--resolution", type=int, default=64)
@@ -314,8 +345,9 @@ def main() -> None:
     refs.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
     if args.command == "display":
-        capture = render_display_capture(args.out, args.scene, args.resolution, args.num_views, args.samples_per_side, args.seed, srgb=args.srgb, progress=True)
-        print(f"wrote {capture.root}; patch box {' '.join(map(str, capture.patch_box))}")
+        capture = render_display_capture(args.out, args.scene, args.resolution, args.num_views, args.samples_per_side, args.seed, srgb=args.srgb, progress=True, reflective_ball=args.reflective_ball)
+        print(f"wrote {capture.root}; patch box {' '.join(map(str, capture.patch_box))}"
+              + (f"; curved patch box (ball) {' '.join(map(str, capture.curved_patch_box))}" if capture.curved_patch_box else ""))
     elif args.command == "lightstage":
         capture = render_lightstage_capture(args.out, resolution=args.resolution, num_views=args.num_views)
         print(f"wrote {capture.root}")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,7 +32,7 @@ class DownscaleConfig:
     """Write a standalone downscaled copy of the data set here (ground truth and masks too). Default: write
     <data>/images_<factor>/ for nerfstudio's --pipeline.datamanager.dataparser.downscale-factor."""
     overwrite: bool = False
-    """Replace existing downscaled files."""
+    """Replace existing downscaled files (without it, only files that are missing or unreadable are written)."""
 
 
 def _blocks(array: np.ndarray, factor: int) -> np.ndarray:
@@ -49,16 +50,52 @@ def downscale_linear(linear: np.ndarray, valid: np.ndarray, factor: int) -> Tupl
     return mean, ok
 
 
+def _temporary(path: Path) -> Path:
+    """A temporary name beside ``path`` with its extension (cv2 picks the format by it)."""
+    return path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
+
+
+def write_image_atomic(path: Path, data: np.ndarray) -> None:
+    """cv2.imwrite to a temporary file, then rename: a crash never leaves a truncated ``path``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = _temporary(path)
+    try:
+        if not cv2.imwrite(str(temporary), np.ascontiguousarray(data)):
+            raise OSError(f"{path}: could not write")
+        os.replace(temporary, path)
+    finally:
+        temporary.unlink(missing_ok=True)
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    temporary = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        temporary.write_text(text)
+        os.replace(temporary, path)
+    finally:
+        temporary.unlink(missing_ok=True)
+
+
+def is_complete_image(path: Path, shape: Tuple[int, int]) -> bool:
+    """Whether ``path`` decodes fully to an image of ``shape`` (H, W): not a file truncated by a crash."""
+    import PIL.Image
+
+    try:
+        with PIL.Image.open(path) as image:
+            image.load()  # raises on truncated data (cv2 only warns and may return a partial image)
+            return (image.height, image.width) == tuple(shape)
+    except (OSError, ValueError, SyntaxError):
+        return False
+
+
 def write_like(path: Path, linear: np.ndarray, valid: np.ndarray, encoding: str) -> None:
     """Write linear values in the data set's encoding (16-bit linear or 8-bit sRGB PNG); clipped pixels at full scale."""
-    path.parent.mkdir(parents=True, exist_ok=True)
     values = np.where(valid[..., None], np.clip(linear, 0.0, 1.0), 1.0)
     if encoding == "srgb":
         data = np.round(linear_to_srgb(values) * 255.0).astype(np.uint8)
     else:
         data = np.round(values * 65535.0).astype(np.uint16)
-    if not cv2.imwrite(str(path), np.ascontiguousarray(data[..., ::-1])):
-        raise OSError(f"{path}: could not write")
+    write_image_atomic(path, data[..., ::-1])
 
 
 def downscale_dataset(config: DownscaleConfig) -> Path:
@@ -81,6 +118,8 @@ def downscale_dataset(config: DownscaleConfig) -> Path:
         if out.exists() and any(out.iterdir()) and not config.overwrite:
             raise ProcessError(f"{out}: exists and is not empty (use --overwrite)")
         out.mkdir(parents=True, exist_ok=True)
+        # the old transforms.json goes first and the new one comes last: never one beside the other run's images
+        (out / "transforms.json").unlink(missing_ok=True)
     names = [Path(f["file_path"]).name for f in frames]
     if len(set(names)) != len(names):
         raise ProcessError("frames share file names; cannot put them into one downscaled folder")
@@ -88,8 +127,13 @@ def downscale_dataset(config: DownscaleConfig) -> Path:
     for frame in frames:
         source = data / frame["file_path"]
         target = folder / Path(frame["file_path"]).name
-        if target.exists() and not config.overwrite and not standalone:
-            continue
+        if not standalone and not config.overwrite and target.exists():
+            shape = _downscaled_shape(frame, meta, source, factor)
+            if is_complete_image(target, shape) and (
+                "mask_path" not in frame or is_complete_image(out / f"masks_{factor}" / Path(frame["mask_path"]).name, shape)
+            ):
+                continue
+            print(f"{target}: incomplete or of another size (an interrupted run?): writing it again")
         linear, valid = read_linear_image(source, encoding, saturation)
         small, ok = downscale_linear(linear, valid, factor)
         # nerfstudio looks for images_<factor>/<same file name>; a standalone copy is all PNG
@@ -101,8 +145,7 @@ def downscale_dataset(config: DownscaleConfig) -> Path:
             mask = cv2.imread(str(data / frame["mask_path"]), cv2.IMREAD_GRAYSCALE)
             small_mask = _blocks(mask > 127, factor).all(axis=(1, 3))
             mask_target = out / ("masks" if standalone else f"masks_{factor}") / Path(frame["mask_path"]).name
-            mask_target.parent.mkdir(parents=True, exist_ok=True)
-            cv2.imwrite(str(mask_target), np.where(small_mask, 255, 0).astype(np.uint8))
+            write_image_atomic(mask_target, np.where(small_mask, 255, 0).astype(np.uint8))
             if standalone:
                 frame["mask_path"] = f"masks/{mask_target.name}"
     if not standalone:
@@ -138,8 +181,19 @@ def downscale_dataset(config: DownscaleConfig) -> Path:
                 cv2.imwrite(str(target), np.where(reduce, 255, 0).astype(np.uint8))
             else:
                 shutil.copy2(path, target)
-    (out / "transforms.json").write_text(json.dumps(meta, indent=2))
+    write_text_atomic(out / "transforms.json", json.dumps(meta, indent=2))
     return out
+
+
+def _downscaled_shape(frame: dict, meta: dict, source: Path, factor: int) -> Tuple[int, int]:
+    """(H, W) of a frame's downscaled image: its size (frame, top level, or the file's header) // factor."""
+    width, height = frame.get("w", meta.get("w")), frame.get("h", meta.get("h"))
+    if width is None or height is None:
+        import PIL.Image
+
+        with PIL.Image.open(source) as image:
+            width, height = image.size
+    return int(height) // factor, int(width) // factor
 
 
 def _scale_intrinsics(entry: dict, factor: int) -> None:
