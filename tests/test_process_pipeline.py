@@ -114,7 +114,7 @@ def test_curved_patch_fails_with_a_message_and_writes_nothing(display_capture, t
     assert result.returncode == 2, result.stdout[-3000:] + result.stderr[-3000:]
     error = result.stderr.strip().splitlines()[-1]
     assert error.startswith("fluonerf-process: error: the patch calibration contradicts its assumptions: "), error
-    assert "lie off the plane fitted around it" in error and "the patch is not flat" in error
+    assert "calibrated frames" in error and "do not follow the fit" in error
     assert "The patch must be flat, matte and purely reflective" in error and "--allow-inconsistent" in error
     assert "Traceback" not in result.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == []  # no data set, no staging folder left

@@ -244,6 +244,30 @@ def test_plane_fit_ignores_outliers_and_grows_around_a_textureless_patch():
         cal.fit_patch_plane(mask, xy[:3], xyz[:3], np.array([1.0, 1.0, 2.0]), min_points=20)
 
 
+def test_points_on_a_curved_patch_are_counted_off_the_plane_fitted_around_it():
+    rng = np.random.default_rng(9)
+    mask = np.zeros((100, 100), bool)
+    mask[40:60, 40:60] = True
+    # a dome in the patch (points 0.05-0.15 above the table, scale ~2.3: RANSAC threshold 0.007), table all around
+    table_xy = rng.uniform(10, 90, size=(120, 2))
+    table_xy = table_xy[~mask[table_xy[:, 1].astype(int), table_xy[:, 0].astype(int)]]
+    dome_xy = rng.uniform(41, 59, size=(12, 2))
+    dome_height = 0.15 - 0.1 * np.linalg.norm(dome_xy - 50, axis=1) / 13
+    xy = np.concatenate([table_xy, dome_xy])
+    xyz = np.concatenate([np.c_[table_xy / 50.0, np.zeros(len(table_xy))], np.c_[dome_xy / 50.0, dome_height]])
+    plane = cal.fit_patch_plane(mask, xy, xyz, camera_centre=np.array([1.0, 1.0, 2.0]), min_points=40)
+    assert plane.dilation_px > 0 and abs(abs(plane.normal[2]) - 1.0) < 1e-9  # the table's plane
+    assert (plane.num_in_patch, plane.num_in_patch_off_plane) == (12, 12)
+    limits = cal.CalibrationLimits()
+    report = cal.consistency_report({}, plane, limits)
+    assert report["problems"] == [
+        "12 of the 12 structure-from-motion points seen on the patch itself lie off the plane fitted around it "
+        "(100%, max 30%): the patch is not flat"
+    ]
+    flat = cal.fit_patch_plane(mask, xy, np.c_[xyz[:, :2], np.zeros(len(xyz))], np.array([1.0, 1.0, 2.0]), min_points=40)
+    assert flat.num_in_patch_off_plane == 0 and cal.consistency_report({}, flat, limits)["problems"] == []
+
+
 # ---------------------------------------------------------------------------------------------
 # light stage
 

@@ -332,14 +332,15 @@ class CalibrationLimits:
     """Warn when the per-pixel fit of the patch (references combined with the frame's coefficients) is off by more than this (RMS, relative): occlusion, a misplaced patch or a non-reflective one."""
     max_inconsistent_fraction: float = 0.2
     """Fail the run when more than this share of the calibrated frames fails a consistency check (per-pixel fit
-    above --limits.warn-inconsistency, or residual above --limits.max-residual)."""
-    max_plane_off_fraction: float = 0.5
-    """Fail the run when more than this share of the SfM points the patch plane was fitted to lies off that plane."""
+    above --limits.warn-inconsistency, or residual above --limits.max-residual). Measured: 0 % on flat floor
+    patches (per-pixel at most 14 %), 42 % on a box on a reflective sphere (per-pixel up to 39 %)."""
     max_patch_points_off_plane: float = 0.3
     """Fail the run when more than this share of the SfM points seen on the patch itself lies off the fitted plane
-    (a curved patch, whose grown mask found the floor around it)."""
-    min_patch_points: int = 5
-    """... judged only with at least this many points on the patch (a texture-less card has none)."""
+    (farther than its RANSAC threshold, 0.3 % of the points' distance): the patch is not flat. Measured: 0-25 % on
+    flat floor patches, 39 % on a box on a reflective sphere."""
+    min_patch_points: int = 8
+    """... judged only with at least this many points on the patch (a texture-less card has none; with fewer, one
+    point moves the share by more than 12 %)."""
 
 
 @dataclass
@@ -571,13 +572,10 @@ def consistency_report(lights: Dict[str, FrameLight], plane: Optional[PatchPlane
         )
     report: Dict[str, object] = {"frames_checked": len(checked), "frames_failing": failing, "failing_fraction": share}
     if plane is not None:
+        # the RANSAC outliers among all points used (a grown mask takes in nearby objects too: 16-42 % measured on
+        # good and bad patches alike, so reported, not judged)
         report["plane_off_fraction"] = plane.off_plane_fraction
         report["patch_points_off_plane_fraction"] = plane.in_patch_off_plane_fraction
-        if plane.off_plane_fraction > limits.max_plane_off_fraction:
-            problems.append(
-                f"{plane.num_points - plane.num_inliers} of the {plane.num_points} structure-from-motion points at the "
-                f"patch lie off its fitted plane ({plane.off_plane_fraction:.0%}, max {limits.max_plane_off_fraction:.0%})"
-            )
         off = plane.in_patch_off_plane_fraction
         if off is not None and plane.num_in_patch >= limits.min_patch_points and off > limits.max_patch_points_off_plane:
             problems.append(

@@ -641,6 +641,9 @@ def remove_stale_staging(out: Path) -> None:
         match = STAGING_PATTERN.match(entry.name)
         if match is None or match["name"] != out.name or not entry.is_dir():
             continue
+        if int(match["pid"]) == os.getpid():  # a reused process id: certainly left over
+            shutil.rmtree(entry, ignore_errors=True)
+            continue
         try:
             os.kill(int(match["pid"]), 0)
             continue  # still running
