@@ -46,6 +46,7 @@ from fluonerf_ns.process.images import (
     superposition_check,
 )
 from fluonerf_ns.process.lightstage import SyncTable, read_spectrometer_csv, read_sync_csv
+from fluonerf_ns.process.output import publish, remove_stale_staging, staging_folder
 from fluonerf_ns.process.poses import APPLIED_TRANSFORM, canonical_rotation, colmap_to_nerfstudio, colmap_world_to_nerfstudio
 from fluonerf_ns.spectra.lights import write_spectra_csv
 
@@ -217,7 +218,7 @@ class Processor:
         self.config = config
         self.out = Path(config.output_dir).resolve()
         """The output folder (what transforms.json's paths are relative to)."""
-        self.work = self.out.parent / f".{self.out.name}.fluonerf-process-{os.getpid()}"
+        self.work = staging_folder(self.out)
         """The staging folder every file is written to until the run succeeded."""
         self.report: Dict[str, object] = {"warnings": [], "excluded": {}, "timings_s": {}}
         self.frames: List[Frame] = []
@@ -625,60 +626,6 @@ class Processor:
                 shutil.rmtree(self.work, ignore_errors=True)
         log(f"wrote {path}: {self.report['frames_written']} frames, {len(self.report['excluded'])} excluded")
         return self.report
-
-
-STAGING_PATTERN = re.compile(r"^\.(?P<name>.+)\.fluonerf-process-(?P<pid>\d+)$")
-
-#: output sub-folders that belong to one run as a whole (replaced, not merged)
-_REPLACED_FOLDERS = ("colmap",)
-
-
-def remove_stale_staging(out: Path) -> None:
-    """Remove staging folders of runs on ``out`` that were killed (their process is gone)."""
-    if not out.parent.is_dir():
-        return
-    for entry in out.parent.iterdir():
-        match = STAGING_PATTERN.match(entry.name)
-        if match is None or match["name"] != out.name or not entry.is_dir():
-            continue
-        if int(match["pid"]) == os.getpid():  # a reused process id: certainly left over
-            shutil.rmtree(entry, ignore_errors=True)
-            continue
-        try:
-            os.kill(int(match["pid"]), 0)
-            continue  # still running
-        except ProcessLookupError:
-            pass
-        except PermissionError:
-            continue
-        shutil.rmtree(entry, ignore_errors=True)
-
-
-def publish(work: Path, out: Path) -> None:
-    """Move a complete staged data set into ``out``: the old transforms.json goes first, the new one comes last.
-
-    Files are merged into ``out`` (it may hold the capture's own images or spectra), each by an atomic
-    rename; so at no moment does a transforms.json sit beside files of another run.
-    """
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "transforms.json").unlink(missing_ok=True)
-    for entry in sorted(work.iterdir()):
-        if entry.name == "transforms.json":
-            continue
-        target = out / entry.name
-        if entry.is_dir() and entry.name in _REPLACED_FOLDERS:
-            if target.exists():
-                shutil.rmtree(target)
-            os.replace(entry, target)
-        elif entry.is_dir():
-            for path in sorted(entry.rglob("*")):
-                if path.is_file():
-                    destination = target / path.relative_to(entry)
-                    destination.parent.mkdir(parents=True, exist_ok=True)
-                    os.replace(path, destination)
-        else:
-            os.replace(entry, target)
-    os.replace(work / "transforms.json", out / "transforms.json")
 
 
 def safe_name(name: str) -> str:

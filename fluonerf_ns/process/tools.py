@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -14,6 +13,7 @@ import numpy as np
 
 from fluonerf_ns.data.image_io import default_encoding, image_bit_depth, linear_to_srgb, read_linear_image
 from fluonerf_ns.process.errors import ProcessError
+from fluonerf_ns.process.output import write_image_atomic, write_text_atomic
 from fluonerf_ns.process.poses import pose_errors
 
 # ---------------------------------------------------------------------------------------------
@@ -48,32 +48,6 @@ def downscale_linear(linear: np.ndarray, valid: np.ndarray, factor: int) -> Tupl
     mean = _blocks(linear.astype(np.float64), factor).mean(axis=(1, 3))
     ok = _blocks(valid, factor).all(axis=(1, 3))
     return mean, ok
-
-
-def _temporary(path: Path) -> Path:
-    """A temporary name beside ``path`` with its extension (cv2 picks the format by it)."""
-    return path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
-
-
-def write_image_atomic(path: Path, data: np.ndarray) -> None:
-    """cv2.imwrite to a temporary file, then rename: a crash never leaves a truncated ``path``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = _temporary(path)
-    try:
-        if not cv2.imwrite(str(temporary), np.ascontiguousarray(data)):
-            raise OSError(f"{path}: could not write")
-        os.replace(temporary, path)
-    finally:
-        temporary.unlink(missing_ok=True)
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    temporary = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        temporary.write_text(text)
-        os.replace(temporary, path)
-    finally:
-        temporary.unlink(missing_ok=True)
 
 
 def is_complete_image(path: Path, shape: Tuple[int, int]) -> bool:
