@@ -244,6 +244,30 @@ def test_plane_fit_ignores_outliers_and_grows_around_a_textureless_patch():
         cal.fit_patch_plane(mask, xy[:3], xyz[:3], np.array([1.0, 1.0, 2.0]), min_points=20)
 
 
+def test_points_on_a_curved_patch_are_counted_off_the_plane_fitted_around_it():
+    rng = np.random.default_rng(9)
+    mask = np.zeros((100, 100), bool)
+    mask[40:60, 40:60] = True
+    # a dome in the patch (points 0.05-0.15 above the table, scale ~2.3: RANSAC threshold 0.007), table all around
+    table_xy = rng.uniform(10, 90, size=(120, 2))
+    table_xy = table_xy[~mask[table_xy[:, 1].astype(int), table_xy[:, 0].astype(int)]]
+    dome_xy = rng.uniform(41, 59, size=(12, 2))
+    dome_height = 0.15 - 0.1 * np.linalg.norm(dome_xy - 50, axis=1) / 13
+    xy = np.concatenate([table_xy, dome_xy])
+    xyz = np.concatenate([np.c_[table_xy / 50.0, np.zeros(len(table_xy))], np.c_[dome_xy / 50.0, dome_height]])
+    plane = cal.fit_patch_plane(mask, xy, xyz, camera_centre=np.array([1.0, 1.0, 2.0]), min_points=40)
+    assert plane.dilation_px > 0 and abs(abs(plane.normal[2]) - 1.0) < 1e-9  # the table's plane
+    assert (plane.num_in_patch, plane.num_in_patch_off_plane) == (12, 12)
+    limits = cal.CalibrationLimits()
+    report = cal.consistency_report({}, plane, limits)
+    assert report["problems"] == [
+        "12 of the 12 structure-from-motion points seen on the patch itself lie off the plane fitted around it "
+        "(100%, max 30%): the patch is not flat"
+    ]
+    flat = cal.fit_patch_plane(mask, xy, np.c_[xyz[:, :2], np.zeros(len(xyz))], np.array([1.0, 1.0, 2.0]), min_points=40)
+    assert flat.num_in_patch_off_plane == 0 and cal.consistency_report({}, flat, limits)["problems"] == []
+
+
 # ---------------------------------------------------------------------------------------------
 # light stage
 
@@ -427,3 +451,56 @@ def test_downscale_averages_in_linear_light_and_keeps_clipping(tmp_path):
     assert written["fl_x"] == 5.0 and written["cx"] == 2.0 and written["w"] == 4
     in_place = downscale_dataset(DownscaleConfig(data=data, factor=2))
     assert (in_place / "a.png").is_file() and in_place.name == "images_2"
+
+
+def _two_frame_dataset(root: Path) -> Path:
+    data = root / "data"
+    (data / "images").mkdir(parents=True)
+    rng = np.random.default_rng(3)
+    frames = []
+    for name in ("a.png", "b.png"):
+        _png16(data / "images" / name, rng.uniform(0.1, 0.8, size=(16, 16, 3)))
+        frames.append({"file_path": f"images/{name}", "transform_matrix": np.eye(4).tolist(), "light": "C"})
+    meta = {"camera_model": "OPENCV", "fl_x": 10.0, "fl_y": 10.0, "cx": 8.0, "cy": 8.0, "w": 16, "h": 16,
+            "primaries": ["C", "M", "Y"], "frames": frames}
+    (data / "transforms.json").write_text(json.dumps(meta))
+    return data
+
+
+def test_in_place_downscale_rewrites_a_truncated_file_from_an_earlier_crash(tmp_path, capsys):
+    from fluonerf_ns.process.tools import DownscaleConfig, downscale_dataset
+
+    data = _two_frame_dataset(tmp_path)
+    folder = downscale_dataset(DownscaleConfig(data=data, factor=2))
+    complete = (folder / "a.png").read_bytes()
+    (folder / "a.png").write_bytes(complete[: len(complete) // 2])  # what a crash during a plain write leaves
+    (folder / "b.png").write_bytes(b"\x89PNG\r\n")
+    downscale_dataset(DownscaleConfig(data=data, factor=2))  # no --overwrite: only bad files are redone
+    assert "a.png: incomplete or of another size" in capsys.readouterr().out
+    assert (folder / "a.png").read_bytes() == complete
+    small, _ = read_capture(folder / "b.png", "linear")
+    expected, _ = read_capture(data / "images" / "b.png", "linear")
+    np.testing.assert_allclose(small, expected.reshape(8, 2, 8, 2, 3).mean(axis=(1, 3)), atol=1 / 65535)
+
+
+def test_interrupted_downscale_leaves_no_truncated_file(tmp_path, monkeypatch):
+    import fluonerf_ns.process.tools as tools
+
+    data = _two_frame_dataset(tmp_path)
+    real_imwrite, calls = cv2.imwrite, []
+
+    def imwrite_then_die(path, image, *args):
+        # the second image is cut off half-way through the write, as a killed process would leave it
+        calls.append(path)
+        if len(calls) == 2:
+            real_imwrite(path, image)
+            Path(path).write_bytes(Path(path).read_bytes()[:40])
+            raise KeyboardInterrupt
+        return real_imwrite(path, image, *args)
+
+    monkeypatch.setattr(tools.cv2, "imwrite", imwrite_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        tools.downscale_dataset(tools.DownscaleConfig(data=data, factor=2))
+    folder = data / "images_2"
+    assert sorted(p.name for p in folder.iterdir()) == ["a.png"]  # b.png neither truncated nor a temporary left over
+    assert tools.is_complete_image(folder / "a.png", (8, 8))
