@@ -68,7 +68,7 @@ def test_wrong_number_of_coefficients(tmp_path):
     [([1.0, -0.5, 0.0], "must be non-negative"), ([1.0, float("nan"), 0.0], "must be finite"), ([1.0, float("inf"), 0.0], "must be finite")],
 )
 def test_bad_coefficient_values(tmp_path, value, message):
-    expect_error(tmp_path, frame_light(value), rf"frame 1 \(images/frame_001\.png\) field 'light': coefficients {message}")
+    expect_error(tmp_path, frame_light(value), rf"frame 1 \(images/frame_001\.png\) field 'light': coefficient 1 {message}")
 
 
 def test_unknown_primary_name(tmp_path):

@@ -10,7 +10,8 @@ import torch
 from nerfstudio.data.datasets.base_dataset import InputDataset
 from nerfstudio.data.utils.data_utils import get_image_mask_tensor_from_path
 
-from fluonerf_ns.data.image_io import linear_to_srgb, read_linear_image
+from fluonerf_ns.data.image_io import cv2, linear_to_srgb, read_linear_image
+from fluonerf_ns.data.light_spec import FluoNeRFDataError
 
 
 class FluoNeRFDataset(InputDataset):
@@ -28,12 +29,11 @@ class FluoNeRFDataset(InputDataset):
         self.saturation_level = float(info.get("saturation_level", 0.999))
 
     def _read(self, image_idx: int):
-        return read_linear_image(
-            self._dataparser_outputs.image_filenames[image_idx],
-            self.image_encoding,
-            self.saturation_level,
-            self.scale_factor,
-        )
+        path = self._dataparser_outputs.image_filenames[image_idx]
+        try:
+            return read_linear_image(path, self.image_encoding, self.saturation_level, self.scale_factor)
+        except (ValueError, OSError, cv2.error) as error:  # the dataparser checked headers; decoding can still fail
+            raise FluoNeRFDataError.at(path, f"image {image_idx} of this split could not be decoded: {error}") from None
 
     def get_numpy_image(self, image_idx: int) -> np.ndarray:
         """sRGB-encoded uint8 image, for nerfstudio code that wants 8-bit pictures."""
@@ -55,7 +55,7 @@ class FluoNeRFDataset(InputDataset):
                 filepath=self._dataparser_outputs.mask_filenames[image_idx], scale_factor=self.scale_factor
             )
             if user_mask.shape[:2] != mask.shape[:2]:
-                raise ValueError(
+                raise FluoNeRFDataError(
                     f"{self._dataparser_outputs.mask_filenames[image_idx]}: mask is {tuple(user_mask.shape[:2])}, "
                     f"image is {tuple(mask.shape[:2])}"
                 )

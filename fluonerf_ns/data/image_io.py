@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 import struct
 from pathlib import Path
-from typing import Literal, Tuple, Union
+from typing import Literal, NamedTuple, Tuple, Union
 
 os.environ.setdefault("OPENCV_IO_ENABLE_OPENEXR", "1")
 
@@ -35,19 +35,78 @@ def linear_to_srgb(linear: ArrayLike) -> ArrayLike:
     return lib.where(linear <= 0.0031308, 12.92 * linear, 1.055 * lib.clip(linear, 0.0031308, None) ** (1 / 2.4) - 0.055)
 
 
-def image_bit_depth(path: Path) -> int:
-    """Bits per channel of an image file (reads only the PNG header when it can); 32 for float."""
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_TAIL_BYTES = 1024  # where a PNG's IEND / a JPEG's end-of-image marker must be (writers may pad a little)
+
+
+class ImageHeader(NamedTuple):
+    width: int
+    height: int
+    bit_depth: int
+    """Bits per channel; 32 for float."""
+
+
+def _jpeg_size(data: bytes, path: Path) -> Tuple[int, int]:
+    """(width, height) from a JPEG's start-of-frame segment."""
+    offset = 2
+    while offset + 4 <= len(data):
+        if data[offset] != 0xFF:
+            raise ValueError(f"{path}: corrupt JPEG (bad marker at byte {offset})")
+        marker = data[offset + 1]
+        if marker == 0xFF:  # fill byte
+            offset += 1
+            continue
+        length = struct.unpack(">H", data[offset + 2 : offset + 4])[0]
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+            if offset + 9 > len(data):
+                break
+            height, width = struct.unpack(">HH", data[offset + 5 : offset + 9])
+            return width, height
+        offset += 2 + length
+    raise ValueError(f"{path}: truncated JPEG (no frame header in {len(data)} bytes)")
+
+
+def image_header(path: Path) -> ImageHeader:
+    """Size and bit depth of an image file, checked cheaply for truncation before any training.
+
+    PNG and JPEG: reads the header and the file's last kilobyte (a truncated file has no end
+    marker); other formats (TIFF, EXR) are decoded. Raises ``ValueError`` naming the file.
+    """
     path = Path(path)
+    size = path.stat().st_size
     with open(path, "rb") as handle:
-        head = handle.read(26)
-    if head[:8] == b"\x89PNG\r\n\x1a\n":
-        return int(struct.unpack(">B", head[24:25])[0])
+        head = handle.read(65536)
+        handle.seek(max(0, size - _TAIL_BYTES))
+        tail = handle.read()
+    if head[:8] == PNG_SIGNATURE:
+        if len(head) < 33 or head[12:16] != b"IHDR":
+            raise ValueError(f"{path}: PNG file too short to hold its header ({size} bytes)")
+        width, height, depth = struct.unpack(">IIB", head[16:25])
+        if b"IEND" not in tail:
+            raise ValueError(f"{path}: truncated PNG ({size} bytes, no end chunk): the file was cut short")
+        return ImageHeader(int(width), int(height), int(depth))
     if head[:2] == b"\xff\xd8":
-        return 8
+        try:
+            width, height = _jpeg_size(head, path)
+        except ValueError:
+            if len(head) >= size:
+                raise
+            width, height = _jpeg_size(path.read_bytes(), path)  # metadata longer than what we read first
+        if b"\xff\xd9" not in tail:
+            raise ValueError(f"{path}: truncated JPEG ({size} bytes, no end-of-image marker): the file was cut short")
+        return ImageHeader(width, height, 8)
+    if size < 8:
+        raise ValueError(f"{path}: file too short to be an image ({size} bytes)")
     image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if image is None:
         raise ValueError(f"{path}: not a readable image")
-    return {np.dtype(np.uint8): 8, np.dtype(np.uint16): 16}.get(image.dtype, 32)
+    depth = {np.dtype(np.uint8): 8, np.dtype(np.uint16): 16}.get(image.dtype, 32)
+    return ImageHeader(int(image.shape[1]), int(image.shape[0]), depth)
+
+
+def image_bit_depth(path: Path) -> int:
+    """Bits per channel of an image file (reads only the header when it can); 32 for float."""
+    return image_header(path).bit_depth
 
 
 def default_encoding(bit_depth: int) -> ImageEncoding:

@@ -8,10 +8,11 @@ naming the file, the frame and the field.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Dict, List, Literal, Optional, Tuple, Type
+from typing import Any, Dict, List, Literal, Optional, Sequence, Tuple, Type, Union, get_args, get_origin, get_type_hints
 
 import numpy as np
 import torch
@@ -19,14 +20,18 @@ import torch
 from nerfstudio.data.dataparsers.nerfstudio_dataparser import Nerfstudio, NerfstudioDataParserConfig
 from nerfstudio.plugins.registry_dataparser import DataParserSpecification
 from nerfstudio.utils.rich_utils import CONSOLE
+from rich.markup import escape
 
-from fluonerf_ns.data.image_io import default_encoding, image_bit_depth
+from fluonerf_ns.data.image_io import default_encoding, image_header
 from fluonerf_ns.data.light_spec import (
     FluoNeRFDataError,
+    check_light_output_names,
+    float32_number,
     load_primary_spectra,
     resolve_light,
     where,
 )
+from fluonerf_ns.spectra.camera import camera_sensitivities
 from fluonerf_ns.spectra.fitting import LightFitConfig
 
 COEFFS_KEY = "primary_coeffs"
@@ -58,75 +63,206 @@ class ParsedLights:
     fit_config: LightFitConfig
 
 
+def _check_fit_option(name: str, value: Any, kind: Any, context: str) -> None:
+    """One ``light_fit`` option against its LightFitConfig type; numbers finite and non-negative."""
+    origin, args = get_origin(kind), get_args(kind)
+    if origin is Union:  # Optional[...]
+        if value is None and type(None) in args:
+            return
+        kind = next(a for a in args if a is not type(None))
+        origin, args = get_origin(kind), get_args(kind)
+    if origin is Literal:
+        if value not in args:
+            raise FluoNeRFDataError.at(context, f"expected one of {list(args)}, got {value!r}")
+    elif kind is bool:
+        if not isinstance(value, bool):
+            raise FluoNeRFDataError.at(context, f"expected true or false, got {value!r}")
+    elif kind in (int, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or (kind is int and not isinstance(value, int)):
+            raise FluoNeRFDataError.at(context, f"expected a number, got {value!r}")
+        number = float32_number(value, context, f"'{name}'")
+        if name.endswith("_nm") and number <= 0:
+            raise FluoNeRFDataError.at(context, f"'{name}' must be positive (nm), got {value!r}")
+    elif kind is str and not isinstance(value, str):
+        raise FluoNeRFDataError.at(context, f"expected a string, got {value!r}")
+
+
+def check_fit_config(options: Dict[str, Any], transforms_file: Path, source: str = "light_fit") -> LightFitConfig:
+    """``light_fit`` options, type- and range-checked (and the camera known) before any fit."""
+    hints = get_type_hints(LightFitConfig)
+    known = [f.name for f in dataclasses.fields(LightFitConfig)]
+    for name, value in options.items():
+        context = where(transforms_file, None, f"{source}.{name}")
+        if name not in known:
+            raise FluoNeRFDataError.at(context, f"unknown option; the options are {known}")
+        _check_fit_option(name, value, hints[name], context)
+    config = LightFitConfig(**options)
+    try:
+        camera_sensitivities(config.camera)
+    except ValueError as error:
+        raise FluoNeRFDataError.at(where(transforms_file, None, f"{source}.camera"), str(error)) from None
+    return config
+
+
 def _fit_config(meta: dict, transforms_file: Path, override: Optional[LightFitConfig]) -> LightFitConfig:
     if override is not None:
-        return override
+        options = {f.name: getattr(override, f.name) for f in dataclasses.fields(LightFitConfig)}
+        return check_fit_config(options, transforms_file, "--pipeline.datamanager.dataparser.light-fit")
     options = meta.get("light_fit", {})
     if not isinstance(options, dict):
-        raise FluoNeRFDataError(f"{where(transforms_file, None, 'light_fit')}: expected an object")
+        raise FluoNeRFDataError.at(where(transforms_file, None, "light_fit"), "expected an object")
+    return check_fit_config(options, transforms_file)
+
+
+SPLITS = ("train", "val", "test")
+
+
+def check_splits(meta: dict, transforms_file: Path, file_paths: List[str], eval_mode: str) -> Dict[str, str]:
+    """Validate the split lists; returns, per split, whose list nerfstudio should read for it.
+
+    The rule (docs/data_format.md): with no list at all, ``eval_mode`` splits; with any list,
+    ``train_filenames`` is required and non-empty; an empty or missing ``val_filenames`` means
+    "validate on the test frames" (and an empty or missing ``test_filenames`` the reverse); at
+    least one of them must name a frame; no frame may be both a training and a test frame.
+    """
+    given = {split: meta[f"{split}_filenames"] for split in SPLITS if f"{split}_filenames" in meta}
+    if not given:
+        if eval_mode == "filename":
+            unnamed = [(i, p) for i, p in enumerate(file_paths) if not any(w in Path(p).name for w in ("train", "eval"))]
+            if unnamed:
+                index, path = unnamed[0]
+                raise FluoNeRFDataError.at(
+                    where(transforms_file, None, "train_filenames"),
+                    f"no train/val/test_filenames, and eval_mode 'filename' needs 'train' or 'eval' in every file name "
+                    f"(frame {index}: {path}); list the splits, or pass "
+                    "--pipeline.datamanager.dataparser.eval-mode fraction|interval|all",
+                )
+        return {split: split for split in SPLITS}
+    known = {str(Path(p)): i for i, p in enumerate(file_paths)}
+    members: Dict[str, Dict[str, int]] = {}
+    for split, names in given.items():
+        field_name = f"{split}_filenames"
+        if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+            raise FluoNeRFDataError.at(where(transforms_file, None, field_name), f"expected a list of file paths, got {names!r}")
+        members[split] = {}
+        for position, name in enumerate(names):
+            context = where(transforms_file, None, f"{field_name}[{position}]")
+            key = str(Path(name))
+            if key not in known:
+                raise FluoNeRFDataError.at(context, f"{name!r} is no frame's file_path")
+            if key in members[split]:
+                raise FluoNeRFDataError.at(context, f"{name!r} is listed twice (also at [{members[split][key]}])")
+            members[split][key] = position
+    if "train" not in members:
+        raise FluoNeRFDataError.at(
+            where(transforms_file, None, "train_filenames"),
+            f"missing, while {sorted(f'{s}_filenames' for s in members)} are given: list the training frames too",
+        )
+    if not members["train"]:
+        raise FluoNeRFDataError.at(where(transforms_file, None, "train_filenames"), "empty: no frame to train on")
+    leaked = [key for key in members.get("test", {}) if key in members["train"]]
+    if leaked:
+        key = leaked[0]
+        raise FluoNeRFDataError.at(
+            where(transforms_file, known[key], "test_filenames", key),
+            f"{key!r} is also in train_filenames: a test frame the model trained on measures nothing "
+            f"({len(leaked)} such frame(s))",
+        )
+    has_val, has_test = bool(members.get("val")), bool(members.get("test"))
+    if not has_val and not has_test:
+        raise FluoNeRFDataError.at(
+            where(transforms_file, None, "test_filenames"), "val_filenames and test_filenames are both empty or missing: no frame to evaluate on"
+        )
+    return {"train": "train", "val": "val" if has_val else "test", "test": "test" if has_test else "val"}
+
+
+def _declared_size(meta: dict, frame: dict) -> Tuple[Optional[int], Optional[int]]:
+    """The (w, h) a frame declares, its own or the data set's."""
+    return frame.get("w", meta.get("w")), frame.get("h", meta.get("h"))
+
+
+def check_image(meta: dict, frame: dict, image_path: Path, context: str) -> int:
+    """The frame's image exists, is not truncated and has the declared size; returns its bit depth."""
+    if not image_path.is_file():
+        raise FluoNeRFDataError.at(context, f"image {image_path} not found")
     try:
-        return LightFitConfig(**options)
-    except TypeError as error:
-        raise FluoNeRFDataError(f"{where(transforms_file, None, 'light_fit')}: {error}") from None
+        header = image_header(image_path)
+    except (ValueError, OSError) as error:
+        raise FluoNeRFDataError.at(context, str(error)) from None
+    width, height = _declared_size(meta, frame)
+    for name, declared, actual in (("w", width, header.width), ("h", height, header.height)):
+        if declared is None:
+            raise FluoNeRFDataError.at(context, f"no '{name}' for this frame (neither its own nor the data set's)")
+        if isinstance(declared, bool) or not isinstance(declared, (int, float)) or declared != actual:
+            source = "the frame's" if name in frame else "the data set's"
+            raise FluoNeRFDataError.at(
+                context,
+                f"{image_path} is {header.width}x{header.height} pixels but {source} w x h is {width}x{height}",
+            )
+    return header.bit_depth
 
 
 def parse_lights(
     meta: dict, data_dir: Path, transforms_file: Path, fit_override: Optional[LightFitConfig] = None
 ) -> ParsedLights:
     """Validate the light-related fields of a transforms.json and resolve every frame's light."""
+    if not isinstance(meta, dict):
+        raise FluoNeRFDataError.at(transforms_file, f"expected a JSON object, got {type(meta).__name__}")
     primaries = meta.get("primaries")
     context = where(transforms_file, None, "primaries")
     if not isinstance(primaries, list) or not all(isinstance(p, str) and p for p in primaries):
-        raise FluoNeRFDataError(f"{context}: expected a list of primary light names, got {primaries!r}")
+        raise FluoNeRFDataError.at(context, f"expected a list of primary light names, got {primaries!r}")
     if len(primaries) < 3:
-        raise FluoNeRFDataError(f"{context}: need at least 3 primaries, got {len(primaries)}")
+        raise FluoNeRFDataError.at(context, f"need at least 3 primaries, got {len(primaries)}")
     if len(set(primaries)) != len(primaries):
-        raise FluoNeRFDataError(f"{context}: primary names repeat: {primaries}")
+        raise FluoNeRFDataError.at(context, f"primary names repeat: {primaries}")
     primary_spectra = load_primary_spectra(meta, primaries, data_dir, transforms_file)
     fit_config = _fit_config(meta, transforms_file, fit_override)
 
     frames = meta.get("frames")
     if not isinstance(frames, list) or not frames:
-        raise FluoNeRFDataError(f"{where(transforms_file, None, 'frames')}: expected a non-empty list")
+        raise FluoNeRFDataError.at(where(transforms_file, None, "frames"), "expected a non-empty list")
 
     encoding = meta.get("image_encoding")
     if encoding is not None and encoding not in ("linear", "srgb"):
-        raise FluoNeRFDataError(
-            f"{where(transforms_file, None, 'image_encoding')}: expected 'linear' or 'srgb', got {encoding!r}"
+        raise FluoNeRFDataError.at(
+            where(transforms_file, None, "image_encoding"), f"expected 'linear' or 'srgb', got {encoding!r}"
         )
     saturation_level = meta.get("saturation_level", 0.999)
-    if not isinstance(saturation_level, (int, float)) or not 0 < saturation_level <= 1:
-        raise FluoNeRFDataError(f"{where(transforms_file, None, 'saturation_level')}: expected a number in (0, 1]")
+    if isinstance(saturation_level, bool) or not isinstance(saturation_level, (int, float)) or not 0 < saturation_level <= 1:
+        raise FluoNeRFDataError.at(where(transforms_file, None, "saturation_level"), "expected a number in (0, 1]")
 
     coeffs_by_file: Dict[str, np.ndarray] = {}
     names_by_file: Dict[str, str] = {}
+    first_index: Dict[str, int] = {}
     depths: Dict[int, Tuple[int, str]] = {}
     fits = []
     for index, frame in enumerate(frames):
         file_path = frame.get("file_path") if isinstance(frame, dict) else None
-        if not isinstance(file_path, str):
-            raise FluoNeRFDataError(f"{where(transforms_file, index, 'file_path')}: missing")
-        image_path = data_dir / file_path
-        if not image_path.is_file():
-            raise FluoNeRFDataError(f"{where(transforms_file, index, 'file_path', file_path)}: image {image_path} not found")
-        try:
-            depth = image_bit_depth(image_path)
-        except ValueError as error:
-            raise FluoNeRFDataError(f"{where(transforms_file, index, 'file_path', file_path)}: {error}") from None
+        if not isinstance(file_path, str) or not file_path:
+            raise FluoNeRFDataError.at(where(transforms_file, index, "file_path"), "missing")
+        key = str(Path(file_path))
+        context = where(transforms_file, index, "file_path", file_path)
+        if key in first_index:
+            raise FluoNeRFDataError.at(
+                context, f"frame {first_index[key]} has the same file_path: every frame needs its own image"
+            )
+        first_index[key] = index
+        depth = check_image(meta, frame, data_dir / file_path, context)
         depths.setdefault(depth, (index, file_path))
         if len(depths) > 1:
             (depth_a, (index_a, path_a)), (depth_b, (index_b, path_b)) = list(depths.items())[:2]
-            raise FluoNeRFDataError(
-                f"{where(transforms_file, index, 'file_path', file_path)}: mixed image encodings: frame {index_a} "
-                f"({path_a}) is {depth_a}-bit, frame {index_b} ({path_b}) is {depth_b}-bit"
+            raise FluoNeRFDataError.at(
+                context,
+                f"mixed image encodings: frame {index_a} ({path_a}) is {depth_a}-bit, "
+                f"frame {index_b} ({path_b}) is {depth_b}-bit",
             )
         if "light" not in frame:
-            raise FluoNeRFDataError(f"{where(transforms_file, index, 'light', file_path)}: missing")
+            raise FluoNeRFDataError.at(where(transforms_file, index, "light", file_path), "missing")
         light_context = where(transforms_file, index, "light", file_path)
         coeffs, fit = resolve_light(frame["light"], primaries, primary_spectra, data_dir, light_context, fit_config)
         if fit is not None:
             fits.append((frame.get("light_name", file_path), fit))
-        key = str(Path(file_path))
         coeffs_by_file[key] = coeffs
         light = frame["light"]
         names_by_file[key] = frame.get("light_name") or (light if isinstance(light, str) else "custom")
@@ -134,7 +270,7 @@ def parse_lights(
     if encoding is None:
         encoding = default_encoding(next(iter(depths)))
     for name, fit in fits[:1] + [f for f in fits[1:] if f[1].warnings]:
-        CONSOLE.log(f"[dim]light fit {name}: {fit.summary()}")
+        CONSOLE.log(f"[dim]light fit {escape(str(name))}: {fit.summary()}")
 
     viewing_context = where(transforms_file, None, "viewing_light")
     if "viewing_light" in meta:
@@ -144,7 +280,8 @@ def parse_lights(
     relight_coeffs = {}
     relight = meta.get("relight_lights", {})
     if not isinstance(relight, dict):
-        raise FluoNeRFDataError(f"{where(transforms_file, None, 'relight_lights')}: expected an object of name: light")
+        raise FluoNeRFDataError.at(where(transforms_file, None, "relight_lights"), "expected an object of name: light")
+    check_light_output_names(list(relight), where(transforms_file, None, "relight_lights"))
     for name, light in relight.items():
         relight_coeffs[name], _ = resolve_light(
             light, primaries, primary_spectra, data_dir, where(transforms_file, None, f"relight_lights.{name}"), fit_config
@@ -220,18 +357,23 @@ class FluoNeRFDataParser(Nerfstudio):
         """The data set's transforms.json, parsed: (meta, its path, the data directory)."""
         transforms_file, data_dir = self._transforms_file()
         if not transforms_file.is_file():
-            raise FluoNeRFDataError(f"{transforms_file}: not found")
+            raise FluoNeRFDataError.at(transforms_file, f"not found")
         try:
             meta = json.loads(transforms_file.read_text())
         except json.JSONDecodeError as error:
-            raise FluoNeRFDataError(f"{transforms_file}: not valid JSON ({error})") from None
+            raise FluoNeRFDataError.at(transforms_file, f"not valid JSON ({error})") from None
         return meta, transforms_file, data_dir
 
     def _generate_dataparser_outputs(self, split="train"):
-        meta, transforms_file, data_dir = self._read_transforms()
-        lights = parse_lights(meta, data_dir, transforms_file, self.config.light_fit)
-
-        outputs = super()._generate_dataparser_outputs(split)
+        try:
+            meta, transforms_file, data_dir = self._read_transforms()
+            lights = parse_lights(meta, data_dir, transforms_file, self.config.light_fit)
+            split_source = check_splits(meta, transforms_file, [f["file_path"] for f in meta["frames"]], self.config.eval_mode)
+        except FluoNeRFDataError:
+                raise
+        if split_source.get(split, split) != split:
+            CONSOLE.log(f"{escape(str(transforms_file))}: no {split}_filenames; the {split} split uses the {split_source[split]} frames")
+        outputs = super()._generate_dataparser_outputs(split_source.get(split, split))
 
         attach_lights(self, outputs, lights, data_dir)
         return outputs

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import re
 from pathlib import Path
 from typing import Dict, Iterator, List, Optional, Tuple
 
@@ -12,8 +11,15 @@ from torch import Tensor
 
 from nerfstudio.cameras.rays import RayBundle
 from nerfstudio.utils import colormaps
+from nerfstudio.utils.rich_utils import CONSOLE
+from rich.markup import escape
 
 from fluonerf_ns.data.image_io import linear_to_srgb
+from fluonerf_ns.data.light_spec import (
+    FluoNeRFDataError,
+    check_light_output_names,
+    safe_name,
+)
 from fluonerf_ns.dataparsers.fluonerf_dataparser import COEFFS_KEY
 from fluonerf_ns.models.superposition import compose
 
@@ -22,7 +28,7 @@ PRIMARY_STACK = "primary_linear"
 
 def output_name(prefix: str, name: str) -> str:
     """An output name safe for files and the viewer's dropdown."""
-    return f"{prefix}_{re.sub(r'[^A-Za-z0-9_.-]+', '_', name)}"
+    return f"{prefix}_{safe_name(name)}"
 
 
 def lpips_weights_present() -> bool:
@@ -52,7 +58,9 @@ class LightingMixin:
         self.primary_spectra = info.get("primary_spectra")
         self.light_fit_config = info.get("light_fit")
         relight = dict(info.get("relight_coeffs", {}))
-        relight.update(self.fit_named_lights(self.config.relight_lights))  # type: ignore[attr-defined]
+        named = list(self.config.relight_lights or [])  # type: ignore[attr-defined]
+        check_light_output_names(named, "--pipeline.model.relight-lights", taken=list(relight))
+        relight.update(self.fit_named_lights(named))
         self.relight_names = list(relight)
         relight_tensor = torch.tensor([relight[n] for n in self.relight_names], dtype=torch.float32)
         self.register_buffer("relight_coeffs", relight_tensor.reshape(len(self.relight_names), num_primaries))  # type: ignore
@@ -66,6 +74,23 @@ class LightingMixin:
 
         # nerfstudio's viewer finds this ViewerControl on the model and sets up the relighting panel
         self.relighting_panel = RelightingPanel()
+
+    def get_extra_state(self) -> Dict[str, List[str]]:
+        """Saved in checkpoints: the lights the model was trained with, compared on load."""
+        return {"primary_names": list(self.primary_names), "relight_names": list(self.relight_names)}
+
+    def set_extra_state(self, state) -> None:
+        """Nothing to restore: ``load_state_dict`` compared the saved lights before any tensor was copied."""
+
+    def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):
+        """Load a checkpoint trained on this data set's primaries; its display lights give way to the data set's.
+
+        The heads are tied to the primaries, so other primaries are refused with one message. Relight
+        and viewing lights are not learned: they come from the data set as it is now (a checkpoint's
+        lights under new names would show the wrong light; another number of them would not load).
+        """
+        state = reconcile_checkpoint_lights(self, dict(state_dict))
+        return super().load_state_dict(state, strict=strict, assign=assign)  # type: ignore[misc]
 
     def get_outputs_for_camera(self, camera, obb_box=None) -> Dict[str, Tensor]:
         """While the viewer's relighting panel is live, it answers cameras without a light (cached, recomposed)."""
@@ -190,6 +215,41 @@ class LightingMixin:
             exposure = self.config.display_exposure  # type: ignore[attr-defined]
             predicted, gt = srgb_encode_unclipped(predicted * exposure), srgb_encode_unclipped(gt * exposure)
         return torch.mean((predicted - gt) ** 2)
+
+
+def reconcile_checkpoint_lights(model: "LightingMixin", state: Dict) -> Dict:
+    """A checkpoint's state with the data set's current display lights (see ``LightingMixin.load_state_dict``)."""
+    saved = state.get("_extra_state") or {}
+    saved_primaries = saved.get("primary_names")
+    saved_scale = state.get("coeff_scale")
+    num_saved = len(saved_primaries) if saved_primaries is not None else (None if saved_scale is None else saved_scale.numel())
+    if (saved_primaries is not None and list(saved_primaries) != model.primary_names) or (
+        num_saved is not None and num_saved != model.num_primaries
+    ):
+        trained = list(saved_primaries) if saved_primaries is not None else f"{num_saved} primaries"
+        raise FluoNeRFDataError(
+            f"checkpoint: trained with primaries {trained}, but the data set now has {model.primary_names}: the "
+            "model's heads belong to the primaries it was trained on; restore the data set's 'primaries' or train again"
+        )
+    current = {"relight_coeffs": model.relight_coeffs, "viewing_coeffs": model.viewing_coeffs}  # type: ignore[attr-defined]
+    saved_names = saved.get("relight_names")
+    old = state.get("relight_coeffs")
+    same = (
+        old is not None
+        and tuple(old.shape) == tuple(current["relight_coeffs"].shape)
+        and (saved_names is None or list(saved_names) == model.relight_names)
+        and torch.allclose(old.float().cpu(), current["relight_coeffs"].float().cpu())
+    )
+    if not same and (old is not None or saved_names is not None):
+        before = list(saved_names) if saved_names is not None else f"{0 if old is None else old.shape[0]} light(s)"
+        CONSOLE.log(
+            f"relight lights changed since training: checkpoint {escape(str(before))}, data set now "
+            f"{escape(str(model.relight_names))}; using the data set's"
+        )
+    for key, value in current.items():
+        state[key] = value.detach().clone()
+    state["_extra_state"] = model.get_extra_state()
+    return state
 
 
 def srgb_encode_unclipped(linear: Tensor) -> Tensor:
