@@ -14,12 +14,16 @@ keyframes in the camera-path JSON (see docs/rendering.md).
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
+import shutil
 import sys
+import tempfile
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import List, Literal, Optional, Union
+from typing import Dict, Iterator, List, Literal, Optional, Union
 
 import tyro
 from typing_extensions import Annotated
@@ -27,6 +31,7 @@ from typing_extensions import Annotated
 from nerfstudio.scripts.render import RenderCameraPath, RenderInterpolated, SpiralRender
 from nerfstudio.utils import colormaps
 from nerfstudio.utils.rich_utils import CONSOLE
+from rich.markup import escape
 
 from fluonerf_ns.render.ffmpeg import ensure_ffmpeg_on_path
 from fluonerf_ns.render.lights import (
@@ -70,6 +75,42 @@ class RelightOptions:
     """H.264 constant rate factor of MP4 outputs (lower is better; 0 lossless luma); default: mediapy's."""
 
 
+@contextlib.contextmanager
+def staged_outputs(output_path: Path) -> Iterator[Path]:
+    """Render into a fresh hidden folder beside ``output_path``; on success, move what was written there into place.
+
+    Yields the path to render to (``output_path``'s name inside the staging folder). Every output
+    that is moved replaces the earlier one of the same name whole, so an image folder never keeps
+    stale frames of a longer earlier render, and a failed or interrupted render leaves the earlier
+    outputs as they were (and nothing half-written).
+    """
+    output_path = Path(output_path)
+    parent = output_path.parent
+    parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{output_path.name}.partial-", dir=parent))
+    try:
+        yield staging / output_path.name
+        for entry in sorted(staging.iterdir()):
+            replace_path(entry, parent / entry.name)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+
+
+def replace_path(source: Path, target: Path) -> None:
+    """Move ``source`` (file or folder) to ``target``, replacing whatever was there (same file system)."""
+    if target.is_dir() and not target.is_symlink():
+        old = source.with_name(source.name + ".old")
+        os.replace(target, old)  # the folder leaves whole and the new one takes its place
+        os.replace(source, target)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(source, target)
+
+
+def _moved(paths: Dict[str, Path], staged: Path, final: Path) -> Dict[str, Path]:
+    return {key: final.parent / Path(path).relative_to(staged.parent) for key, path in paths.items()}
+
+
 def _no_flag(kind):
     return tyro.conf.FlagConversionOff[kind]
 
@@ -100,10 +141,21 @@ class _RelitMixin:
             worst, which = track.worst_fit()
             if worst > warn_level:
                 CONSOLE.print(
-                    f"[yellow]light {track.label}: {which} lies outside what the primaries can make "
+                    f"[yellow]light {escape(track.label)}: {escape(str(which))} lies outside what the primaries can make "
                     f"(predicted response error up to {worst:.1%})"
                 )
         return tracks
+
+    def _plain_ns_render(self, main) -> None:
+        """ns-render's own ``main``, its outputs staged and moved into place as ours are."""
+        final = Path(self.output_path)  # type: ignore[attr-defined]
+        with staged_outputs(final) as staged:
+            self.output_path = staged  # type: ignore[attr-defined]
+            try:
+                main()
+            finally:
+                self.output_path = final  # type: ignore[attr-defined]
+        CONSOLE.print(f"outputs moved into {escape(str(final.parent))} (the paths above were the staging folder)")
 
     def _relit_requested(self, keys: Optional[List] = None) -> bool:
         return bool(self.light or self.light_sweep or keys)  # type: ignore[attr-defined]
@@ -122,28 +174,31 @@ class _RelitMixin:
             cameras.metadata = {"cam_idx": self.camera_idx}  # type: ignore[attr-defined]
         CONSOLE.print(
             f"[bold green]Rendering {cameras.size} frames under {len(tracks)} light(s): "
-            + ", ".join(track.label for track in tracks)
+            + escape(", ".join(track.label for track in tracks))
         )
-        result = render_relit_trajectory(
-            pipeline,
-            cameras,
-            tracks,
-            output_path,
-            rendered_output_names=self.rendered_output_names,  # type: ignore[attr-defined]
-            layout=self.layout,  # type: ignore[attr-defined]
-            output_format=self.output_format,  # type: ignore[attr-defined]
-            image_format=self.image_format,  # type: ignore[attr-defined]
-            jpeg_quality=self.jpeg_quality,  # type: ignore[attr-defined]
-            seconds=seconds,
-            rendered_resolution_scaling_factor=1.0 / self.downscale_factor,  # type: ignore[attr-defined]
-            crop_data=crop_data,
-            exposure=self.exposure,  # type: ignore[attr-defined]
-            label_lights=self.label_lights,  # type: ignore[attr-defined]
-            depth_near_plane=self.depth_near_plane,  # type: ignore[attr-defined]
-            depth_far_plane=self.depth_far_plane,  # type: ignore[attr-defined]
-            colormap_options=self.colormap_options,  # type: ignore[attr-defined]
-            crf=self.crf,  # type: ignore[attr-defined]
-        )
+        with staged_outputs(output_path) as staged_path:
+            result = render_relit_trajectory(
+                pipeline,
+                cameras,
+                tracks,
+                staged_path,
+                rendered_output_names=self.rendered_output_names,  # type: ignore[attr-defined]
+                layout=self.layout,  # type: ignore[attr-defined]
+                output_format=self.output_format,  # type: ignore[attr-defined]
+                image_format=self.image_format,  # type: ignore[attr-defined]
+                jpeg_quality=self.jpeg_quality,  # type: ignore[attr-defined]
+                seconds=seconds,
+                rendered_resolution_scaling_factor=1.0 / self.downscale_factor,  # type: ignore[attr-defined]
+                crop_data=crop_data,
+                exposure=self.exposure,  # type: ignore[attr-defined]
+                label_lights=self.label_lights,  # type: ignore[attr-defined]
+                depth_near_plane=self.depth_near_plane,  # type: ignore[attr-defined]
+                depth_far_plane=self.depth_far_plane,  # type: ignore[attr-defined]
+                colormap_options=self.colormap_options,  # type: ignore[attr-defined]
+                crf=self.crf,  # type: ignore[attr-defined]
+            )
+        result.outputs = _moved(result.outputs, staged_path, output_path)
+        result.lights_file = _moved({"lights": result.lights_file}, staged_path, output_path)["lights"]
         _print_result(result, self.timing)  # type: ignore[attr-defined]
         return result
 
@@ -155,8 +210,8 @@ def _print_result(result: RenderResult, timing: bool) -> None:
 
     table = Table(title=None, show_header=False, box=box.MINIMAL, title_style=style.Style(bold=True))
     for label, path in result.outputs.items():
-        table.add_row(label, str(path))
-    table.add_row("lights", str(result.lights_file))
+        table.add_row(escape(label), escape(str(path)))
+    table.add_row("lights", escape(str(result.lights_file)))
     CONSOLE.print(Panel(table, title="[bold][green]:tada: Render Complete :tada:[/bold]", expand=False))
     if timing:
         CONSOLE.print(result.stats.table())
@@ -194,7 +249,7 @@ class RelitCameraPath(RelightOptions, RenderCameraPath, _RelitMixin):
         camera_json = json.loads(Path(self.camera_path_filename).read_text(encoding="utf-8"))
         has_lights = self.lights_from_path and _json_has_lights(camera_json)
         if not self._relit_requested([True] if has_lights else None):
-            return super().main()
+            return self._plain_ns_render(super().main)
         self._check_supported()
         from nerfstudio.cameras.camera_paths import get_path_from_json
         from nerfstudio.cameras.cameras import CameraType
@@ -238,7 +293,7 @@ class RelitInterpolated(RelightOptions, RenderInterpolated, _RelitMixin):
     def main(self) -> None:
         ensure_ffmpeg_on_path()
         if not self._relit_requested():
-            return super().main()
+            return self._plain_ns_render(super().main)
         self._check_supported()
         from nerfstudio.cameras.camera_paths import get_interpolated_camera_path
 
@@ -266,7 +321,7 @@ class RelitSpiral(RelightOptions, SpiralRender, _RelitMixin):
     def main(self) -> None:
         ensure_ffmpeg_on_path()
         if not self._relit_requested():
-            return super().main()
+            return self._plain_ns_render(super().main)
         self._check_supported()
         from nerfstudio.cameras.camera_paths import get_spiral_path
 
@@ -294,7 +349,7 @@ def entrypoint(args: Optional[List[str]] = None) -> None:
     try:
         command.main()
     except LightSpecError as error:
-        CONSOLE.print(f"[bold red]fluonerf-render: {error}", soft_wrap=True)
+        CONSOLE.print(f"[bold red]fluonerf-render: {escape(str(error))}", soft_wrap=True)
         sys.exit(2)
 
 
