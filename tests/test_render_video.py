@@ -271,3 +271,23 @@ def test_model_without_primary_spectra_takes_only_coefficient_lights(pipeline, m
     tracks = command._tracks(pipeline.model, 3, None, tmp_path)
     assert [t.label for t in tracks] == ["C_0.1_M_0.2_Y_0.3", "M", "sweep_1_0_0_0_0_1"]
     assert np.allclose(tracks[2].coeffs, [[1, 0, 0], [0.5, 0, 0.5], [0, 0, 1]])
+
+
+def test_fluonerf_render_leaves_no_stale_frames_of_an_earlier_render(trained, tmp_path, ffmpeg_env):
+    """Outputs are staged and moved into place whole: a shorter second render leaves only its own frames."""
+    from fluonerf_ns.render.cli import entrypoint
+
+    output = tmp_path / "renders" / "orbit"
+
+    def render(seconds):
+        entrypoint([
+            "spiral", "--load-config", str(trained), "--output-path", str(output), "--seconds", str(seconds),
+            "--frame-rate", "4", "--light", "D65", "--output-format", "images", "--image-format", "png",
+        ])
+
+    render(1.5)
+    assert sorted(p.name for p in output.iterdir()) == [f"{i:05d}.png" for i in range(6)]
+    render(0.5)
+    assert sorted(p.name for p in output.iterdir()) == [f"{i:05d}.png" for i in range(2)]
+    assert sorted(p.name for p in output.parent.iterdir()) == ["orbit", "orbit_lights.json"]  # no staging folder left
+    assert len(json.loads((output.parent / "orbit_lights.json").read_text())["tracks"][0]["frames"]) == 2

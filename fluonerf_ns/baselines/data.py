@@ -17,6 +17,7 @@ from fluonerf_ns.dataparsers.fluonerf_dataparser import (
     FluoNeRFDataParser,
     FluoNeRFDataParserConfig,
     attach_lights,
+    check_splits,
     parse_lights,
 )
 
@@ -107,8 +108,9 @@ class WNeRFDataParser(_TransformsFileMixin, FluoNeRFDataParser):
             f"({white_balance['camera_source']})"
         )
         lights = parse_lights(translated, data_dir, transforms_file)
+        split_source = check_splits(meta, transforms_file, [f["file_path"] for f in meta["frames"]], self.config.eval_mode)
         with self._reading(transforms_file):
-            outputs = Nerfstudio._generate_dataparser_outputs(self, split)
+            outputs = Nerfstudio._generate_dataparser_outputs(self, split_source.get(split, split))
         attach_lights(self, outputs, lights, data_dir, set(translated.get("train_filenames", [])))
         outputs.metadata["fluonerf"]["white_balance"] = white_balance
         return outputs

@@ -68,7 +68,10 @@ def print_data_errors_without_traceback() -> None:
 
     def hook(kind, error, traceback):
         if isinstance(error, FluoNeRFDataError):
-            sys.stderr.write(f"fluonerf: bad data: {error}\n")
+            message = str(error)
+            if "\nOriginal Traceback" in message:  # re-raised from a DataLoader worker: its last line is ours
+                message = message.strip().splitlines()[-1].split("FluoNeRFDataError: ", 1)[-1]
+            sys.stderr.write(f"fluonerf: bad data: {message}\n")
             sys.stderr.flush()
             return
         previous(kind, error, traceback)
@@ -170,13 +173,15 @@ def light_spectrum(
         try:
             names, spectra = read_spectra_csv(path)
         except ValueError as error:
-            raise FluoNeRFDataError.at(context, f"{error}") from None
+            raise FluoNeRFDataError.at(context, str(error)) from None
         if required_range_nm is not None:
             low, high = spectra_csv_range(path)
             step = WAVELENGTHS_NM[1] - WAVELENGTHS_NM[0]
             if low > required_range_nm[0] + step or high < required_range_nm[1] - step:
-                raise FluoNeRFDataError.at(context, f"{path} covers {low:g}-{high:g} nm but the primaries have power over "
-                    f"{required_range_nm[0]:g}-{required_range_nm[1]:g} nm"
+                raise FluoNeRFDataError.at(
+                    context,
+                    f"{path} covers {low:g}-{high:g} nm but the primaries have power over "
+                    f"{required_range_nm[0]:g}-{required_range_nm[1]:g} nm",
                 )
         column = light.get("column")
         if column is None:
@@ -190,7 +195,7 @@ def light_spectrum(
         try:
             return scale * named_light(str(light["illuminant"]))
         except UnknownLightError as error:
-            raise FluoNeRFDataError.at(context, f"{error}") from None
+            raise FluoNeRFDataError.at(context, str(error)) from None
     raise FluoNeRFDataError.at(context, f"a light object needs 'spectrum' or 'illuminant', got keys {sorted(light)}")
 
 
@@ -215,7 +220,8 @@ def resolve_light(
         return coeffs, None
     if isinstance(light, (list, tuple)):
         if len(light) != num_primaries:
-            raise FluoNeRFDataError.at(context, f"expected {num_primaries} coefficients (one per primary {list(primaries)}), got {len(light)}"
+            raise FluoNeRFDataError.at(
+                context, f"expected {num_primaries} coefficients (one per primary {list(primaries)}), got {len(light)}"
             )
         if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in light):
             raise FluoNeRFDataError.at(context, f"coefficients must be numbers, got {light!r}")
@@ -223,15 +229,18 @@ def resolve_light(
         return coeffs, None
     if isinstance(light, dict):
         if primary_spectra is None:
-            raise FluoNeRFDataError.at(context, f"a light given as a spectrum needs the top-level 'primary_spectra' to fit it onto"
+            raise FluoNeRFDataError.at(
+                context, "a light given as a spectrum needs the top-level 'primary_spectra' to fit it onto"
             )
         spectrum = light_spectrum(light, data_dir, context, support_range_nm(primary_spectra))
         fit = fit_light(spectrum, primary_spectra, fit_config, name=context, warn=False)
         if not np.all(np.isfinite(fit.coeffs)):  # pragma: no cover - the fit guards against this
-            raise FluoNeRFDataError.at(context, f"the light's fit gave non-finite coefficients")
+            raise FluoNeRFDataError.at(context, "the light's fit gave non-finite coefficients")
         return check_float32_coeffs(fit.coeffs, context), fit
-    raise FluoNeRFDataError.at(context, f"expected a list of {num_primaries} coefficients, a primary's name, or a "
-        f"{{'spectrum': ...}} / {{'illuminant': ...}} object, got {light!r}"
+    raise FluoNeRFDataError.at(
+        context,
+        f"expected a list of {num_primaries} coefficients, a primary's name, or a "
+        f"{{'spectrum': ...}} / {{'illuminant': ...}} object, got {light!r}",
     )
 
 
@@ -248,7 +257,7 @@ def load_primary_spectra(
     try:
         names, spectra = read_spectra_csv(path)
     except ValueError as error:
-        raise FluoNeRFDataError.at(context, f"{error}") from None
+        raise FluoNeRFDataError.at(context, str(error)) from None
     missing = [p for p in primaries if p not in names]
     if missing:
         raise FluoNeRFDataError.at(context, f"{path} has no column for primaries {missing} (columns: {names})")

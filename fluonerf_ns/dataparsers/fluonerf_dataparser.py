@@ -133,7 +133,7 @@ def check_splits(meta: dict, transforms_file: Path, file_paths: List[str], eval_
                 index, path = unnamed[0]
                 raise FluoNeRFDataError.at(
                     where(transforms_file, None, "train_filenames"),
-                    f"no train/val/test_filenames, and eval_mode 'filename' needs 'train' or 'eval' in every file name "
+                    "no train/val/test_filenames, and eval_mode 'filename' needs 'train' or 'eval' in every file name "
                     f"(frame {index}: {path}); list the splits, or pass "
                     "--pipeline.datamanager.dataparser.eval-mode fraction|interval|all",
                 )
@@ -357,7 +357,7 @@ class FluoNeRFDataParser(Nerfstudio):
         """The data set's transforms.json, parsed: (meta, its path, the data directory)."""
         transforms_file, data_dir = self._transforms_file()
         if not transforms_file.is_file():
-            raise FluoNeRFDataError.at(transforms_file, f"not found")
+            raise FluoNeRFDataError.at(transforms_file, "not found")
         try:
             meta = json.loads(transforms_file.read_text())
         except json.JSONDecodeError as error:
@@ -365,15 +365,13 @@ class FluoNeRFDataParser(Nerfstudio):
         return meta, transforms_file, data_dir
 
     def _generate_dataparser_outputs(self, split="train"):
-        try:
-            meta, transforms_file, data_dir = self._read_transforms()
-            lights = parse_lights(meta, data_dir, transforms_file, self.config.light_fit)
-            split_source = check_splits(meta, transforms_file, [f["file_path"] for f in meta["frames"]], self.config.eval_mode)
-        except FluoNeRFDataError:
-                raise
-        if split_source.get(split, split) != split:
-            CONSOLE.log(f"{escape(str(transforms_file))}: no {split}_filenames; the {split} split uses the {split_source[split]} frames")
-        outputs = super()._generate_dataparser_outputs(split_source.get(split, split))
+        meta, transforms_file, data_dir = self._read_transforms()
+        lights = parse_lights(meta, data_dir, transforms_file, self.config.light_fit)
+        split_source = check_splits(meta, transforms_file, [f["file_path"] for f in meta["frames"]], self.config.eval_mode)
+        source = split_source.get(split, split)
+        if source != split:
+            CONSOLE.log(f"{escape(str(transforms_file))}: no {split}_filenames; the {split} split uses the {source} frames")
+        outputs = super()._generate_dataparser_outputs(source)
 
         attach_lights(self, outputs, lights, data_dir)
         return outputs

@@ -242,9 +242,10 @@ def reconcile_checkpoint_lights(model: "LightingMixin", state: Dict) -> Dict:
     )
     if not same and (old is not None or saved_names is not None):
         before = list(saved_names) if saved_names is not None else f"{0 if old is None else old.shape[0]} light(s)"
-        CONSOLE.log(
+        CONSOLE.print(
             f"relight lights changed since training: checkpoint {escape(str(before))}, data set now "
-            f"{escape(str(model.relight_names))}; using the data set's"
+            f"{escape(str(model.relight_names))}; using the data set's",
+            soft_wrap=True,
         )
     for key, value in current.items():
         state[key] = value.detach().clone()
