@@ -91,3 +91,23 @@ def test_signed_fit_relights_warm_and_saturated_lights_on_a_display(flat_patches
         assert psnr[light, "new"] >= 35.0 and psnr[light, "old"] <= 25.0, light  # measured 39.2 / 38.2 vs 23.0 / 24.1
     for light in ("display:R", "display:B"):
         assert psnr[light, "new"] > 100.0 and psnr[light, "old"] < 20.0, light  # exact (inf) vs 13.2 / 15.7
+
+
+def test_bench_display_scenes_test_the_lights_outside_the_cone():
+    """Every preset's display scenes are tested under A, 3000 K and the display's red (issue 17), as bright as W."""
+    from fluonerf_ns.bench.presets import PRESETS
+    from fluonerf_ns.spectra.camera import camera_response, camera_sensitivities
+    from fluonerf_ns.synth.rigs import add_test_lights, display_rig
+
+    for name, make in PRESETS.items():
+        for scene in make().scenes:
+            if scene.rig == "display":
+                assert {"A", "blackbody:3000", "R"} <= set(scene.extra_test_lights), (name, scene.key)
+    sensitivities = camera_sensitivities()
+    rig = display_rig(sensitivities)
+    add_test_lights(rig, ("A", "blackbody:3000", "R"), sensitivities)
+    assert rig.test_lights[-3:] == ["A", "blackbody:3000", "R"]
+    white = camera_response(rig.light("W").spectrum, sensitivities).max()
+    for light in ("A", "blackbody:3000"):
+        assert camera_response(rig.light(light).spectrum, sensitivities).max() == pytest.approx(white, rel=1e-12)
+    np.testing.assert_allclose(rig.light("R").coefficients, [-0.5, 0.5, 0.5])  # the rig's own exact red
