@@ -11,7 +11,7 @@ import torch
 from fluonerf_ns.dataparsers.fluonerf_dataparser import COEFFS_KEY
 from fluonerf_ns.models.superposition import compose
 from fluonerf_ns.spectra.lights import display_light
-from fluonerf_ns.viewer.panel import RelightingPanel
+from fluonerf_ns.viewer.panel import CPU_MAX_RES, DISPLAY_OPTIONS, LABEL_DISPLAY, RelightingPanel
 from fluonerf_ns.viewer.relight import (
     SOURCE_BLACKBODY,
     SOURCE_LED,
@@ -33,7 +33,7 @@ from tests.tiny_dataset import write_tiny_dataset
 PRIMARIES = ["C", "M", "Y"]
 
 
-def identity(x):
+def identity(x, coeffs=None):
     return x
 
 
@@ -203,7 +203,7 @@ def test_camera_key_sees_pose_intrinsics_and_size(pipeline):
 def test_views_are_computed_only_when_read(display_relighter):
     encoded = []
 
-    def encode(x):
+    def encode(x, coeffs=None):
         encoded.append(x.shape)
         return x
 
@@ -243,8 +243,16 @@ class FakeViewer:
         self.viser_server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
         self.render_statemachines = {}
 
+        class Setting:
+            value = 512  # nerfstudio's default "Max res"
+
         class Controls:
             output_render, split, split_output_render = "rgb", False, "rgb"
+            _max_res = Setting()
+
+            @property
+            def max_res(self):
+                return self._max_res.value
 
         self.control_panel = Controls()
 
@@ -291,14 +299,54 @@ def test_the_viewer_sets_up_one_panel_with_spectral_controls(pipeline, fake_view
                       "Same power as white", "Weight C", "Weight M", "Weight Y"]:
             assert labels.count(label) == 1, label
         assert "plot" in panel._handles and "note" not in panel._handles
+        assert viewer.control_panel.max_res == CPU_MAX_RES  # the model is on CPU
+        assert labels.count(LABEL_DISPLAY) == 1 and panel._handles["display"].value == next(iter(DISPLAY_OPTIONS))
+        # White is chosen: the LED and blackbody sliders would show another light's state, so they are hidden
+        assert not panel._handles["peak"].visible and not panel._handles["temperature"].visible
         # the evaluation frame's light (the tiny data set's val frame is lit by M) is a preset
         assert "Test light: M" in panel._handles["source"].options
         np.testing.assert_allclose(panel.relighter.presets["Test light: M"].coeffs, [0, 1, 0])
         panel.select(source=SOURCE_LED, led_peak_nm=600.0)
         assert panel._handles["source"].value == SOURCE_LED and panel._handles["peak"].value == 600.0
+        assert panel._handles["peak"].visible and panel._handles["width"].visible and not panel._handles["temperature"].visible
         np.testing.assert_allclose([h.value for h in panel._weights], np.clip(panel.coeffs(), 0, panel._weight_max), atol=1e-9)
         outputs = pipeline.model.get_outputs_for_camera(viewer_camera(pipeline))
         assert panel.last_frame["kind"] == "full render" and "fluorescence" in outputs
+    finally:
+        pipeline.model.relighting_panel = RelightingPanel()
+
+
+class TypedValue:
+    """What a viser callback receives when a person types into a control's number box."""
+
+    def __init__(self, handle, value):
+        self.client, self.target = "a browser", type("Target", (), {"value": value})()
+
+
+def test_typed_values_outside_a_sliders_range_never_reach_the_fit(pipeline, fake_viewer, monkeypatch):
+    viewer = fake_viewer(pipeline)
+    viewer.set_up_panels()
+    panel = pipeline.model.relighting_panel
+    try:
+        fitted = []
+        original = panel.relighter.light
+        monkeypatch.setattr(panel.relighter, "light", lambda choice: fitted.append(LightChoice(**vars(choice))) or original(choice))
+        panel.select(source=SOURCE_BLACKBODY, temperature_k=6500.0)
+        # typing 3000 sends 3, 30, 300 and 3000 K; the slider's range is 1500-10000 K
+        for typed in (3.0, 30.0, 300.0, 3000.0):
+            panel._on_light_slider("temperature", TypedValue(panel._handles["temperature"], typed))
+        temperatures = [choice.temperature_k for choice in fitted]
+        assert temperatures == [6500.0, 3000.0], temperatures
+        assert panel.light.label == "blackbody 3000 K" and len(panel.ignored_inputs) == 3
+        assert panel.ignored_inputs[0] == "colour temperature 3 K is outside 1500–10000 K"
+        for field, typed in (("peak", 4.0), ("width", 0.5), ("peak", float("nan"))):
+            panel._on_light_slider(field, TypedValue(panel._handles[field], typed))
+        panel._on_intensity(TypedValue(panel._handles["intensity"], 40.0))
+        panel._on_weight(0, TypedValue(panel._weights[0], -1.0))
+        assert len(fitted) == 2 and panel.light.label == "blackbody 3000 K" and len(panel.ignored_inputs) == 8
+        # the relighter refuses such a light whatever calls it
+        with pytest.raises(ValueError, match="colour temperature 5 K is outside 1500–10000 K"):
+            original(LightChoice(source=SOURCE_BLACKBODY, temperature_k=5.0))
     finally:
         pipeline.model.relighting_panel = RelightingPanel()
 

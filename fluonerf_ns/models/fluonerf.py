@@ -21,6 +21,7 @@ from nerfstudio.models.nerfacto import NerfactoModel, NerfactoModelConfig
 from fluonerf_ns.fields.fluonerf_field import DENSITY, PRIMARY_RGB, FluoNeRFField
 from fluonerf_ns.models.lighting import LightingMixin, active_rays_for
 from fluonerf_ns.models.superposition import BackgroundColor, render_primaries
+from fluonerf_ns.spectra.display_transform import DisplayTransformConfig
 
 
 @dataclass
@@ -38,6 +39,8 @@ class FluoNeRFModelConfig(NerfactoModelConfig):
     """In training, evaluate head c only on rays whose coefficient a_c is non-zero."""
     display_exposure: float = 1.0
     """Linear gain before sRGB encoding of the displayed outputs (rgb, primary_*, rgb_*)."""
+    display_transform: DisplayTransformConfig = field(default_factory=DisplayTransformConfig)
+    """How displayed outputs (rgb, primary_*, rgb_*, the viewer, fluonerf-render) turn camera RGB into colours: white balance and camera→sRGB matrix ('srgb', default) or camera RGB as is ('camera'); metrics always use camera RGB."""
     rgb_loss_space: Literal["linear", "srgb"] = "srgb"
     """Where the training loss compares the composed prediction with the pixel: 'srgb' (after encoding, so dark pixels and dim frames, e.g. under one narrow LED, weigh as in the 8-bit metrics) or 'linear' camera values."""
     relight_lights: Tuple[str, ...] = ()

@@ -57,6 +57,15 @@ class LightingMixin:
         relight_tensor = torch.tensor([relight[n] for n in self.relight_names], dtype=torch.float32)
         self.register_buffer("relight_coeffs", relight_tensor.reshape(len(self.relight_names), num_primaries))  # type: ignore
         self._return_primary_stack = False
+        from fluonerf_ns.spectra.camera import DEFAULT_CAMERA
+        from fluonerf_ns.spectra.display_transform import DisplayTransform
+
+        self.display_transform = DisplayTransform(
+            getattr(self.config, "display_transform", None),  # type: ignore[attr-defined]
+            self.primary_spectra,
+            info["viewing_coeffs"],
+            getattr(self.light_fit_config, "camera", DEFAULT_CAMERA),
+        )
         self.lpips = None
         if self.config.compute_lpips and lpips_weights_present():  # type: ignore[attr-defined]
             from torchmetrics.image.lpip import LearnedPerceptualImagePatchSimilarity
@@ -106,20 +115,27 @@ class LightingMixin:
         num_rays = ray_bundle.origins.reshape(-1, 3).shape[0]
         return self.viewing_coeffs.to(ray_bundle.origins).expand(num_rays, -1)
 
-    def encode_for_display(self, linear: Tensor) -> Tensor:
+    def encode_for_display(self, linear: Tensor, coeffs: Optional[Tensor] = None) -> Tensor:
+        """What a person sees: the display transform (``display_transform``, white balance and the
+        camera→sRGB matrix by default) of linear camera RGB under the light ``coeffs`` ([C] or [..., C])."""
+        return self.display_transform.encode(linear, coeffs, self.config.display_exposure)  # type: ignore[attr-defined]
+
+    def encode_camera(self, linear: Tensor) -> Tensor:
+        """Camera RGB sRGB-encoded as is: the data set's space, where the metrics are computed."""
         return linear_to_srgb(linear * self.config.display_exposure)  # type: ignore[attr-defined]
 
     def lighting_outputs(self, primary_images: Tensor, coeffs: Tensor) -> Dict[str, Tensor]:
         """Outputs from per-primary images [R, C, 3] in head units and the rays' coefficients [R, C]."""
         primary_linear = primary_images / self.coeff_scale.to(primary_images)[:, None]
         rgb_linear = compose(primary_linear, coeffs)
-        outputs = {"rgb_linear": rgb_linear, "rgb": self.encode_for_display(rgb_linear)}
+        outputs = {"rgb_linear": rgb_linear, "rgb": self.encode_for_display(rgb_linear, coeffs)}
         if not self.training:  # type: ignore[attr-defined]
+            alone = torch.eye(self.num_primaries, dtype=coeffs.dtype, device=coeffs.device)
             for index, name in enumerate(self.primary_names):
-                outputs[output_name("primary", name)] = self.encode_for_display(primary_linear[:, index])
+                outputs[output_name("primary", name)] = self.encode_for_display(primary_linear[:, index], alone[index])
             for index, name in enumerate(self.relight_names):
                 relit = compose(primary_linear, self.relight_coeffs[index].expand_as(coeffs))
-                outputs[output_name("rgb", name)] = self.encode_for_display(relit)
+                outputs[output_name("rgb", name)] = self.encode_for_display(relit, self.relight_coeffs[index])
         if self._return_primary_stack:
             outputs[PRIMARY_STACK] = primary_linear.reshape(primary_linear.shape[0], -1)
         return outputs
@@ -150,8 +166,8 @@ class LightingMixin:
             return torch.moveaxis(image, -1, 0)[None]
 
         metrics = {}
-        gt_encoded = quantise_8bit(self.encode_for_display(gt_linear))
-        pred_encoded = quantise_8bit(self.encode_for_display(predicted_linear))
+        gt_encoded = quantise_8bit(self.encode_camera(gt_linear))  # metrics stay in camera RGB
+        pred_encoded = quantise_8bit(self.encode_camera(predicted_linear))
         metrics["psnr"] = float(peak_signal_noise_ratio(pred_encoded, gt_encoded, data_range=1.0))
         metrics["ssim"] = float(structural_similarity_index_measure(nchw(pred_encoded), nchw(gt_encoded), data_range=1.0))
         gt_clipped = gt_linear.clamp(0, 1)
@@ -170,7 +186,7 @@ class LightingMixin:
         gt_linear = batch["image"].to(outputs["rgb_linear"].device)[..., :3]
         metrics = self.image_metrics(outputs["rgb_linear"], gt_linear)
         images = {
-            "img": torch.cat([self.encode_for_display(gt_linear), outputs["rgb"]], dim=1),
+            "img": torch.cat([self.encode_for_display(gt_linear), self.encode_for_display(outputs["rgb_linear"])], dim=1),
             "accumulation": colormaps.apply_colormap(outputs["accumulation"]),
             "depth": colormaps.apply_depth_colormap(outputs["depth"], accumulation=outputs["accumulation"]),
         }

@@ -62,6 +62,10 @@ class RelightOptions:
     """Scale every frame's light to the viewing light's power: 'sum' of coefficients, or 'white': the camera's summed response to a white reflector (keeps a sweep's brightness steady). 'none': lights as given."""
     exposure: float = 1.0
     """Linear gain on the relit images before display encoding (on top of the model's display_exposure)."""
+    display: Optional[Literal["srgb", "camera"]] = None
+    """Colours of the relit outputs: 'srgb' (white balance and the camera's colour matrix to sRGB, what a person expects) or 'camera' (the data set's camera RGB sRGB-encoded, the space of the metrics); default: the model's display_transform ('srgb' unless trained otherwise)."""
+    white_balance: Optional[Literal["viewing", "light"]] = None
+    """White balance of --display srgb: 'viewing' (the viewing light's, so each light keeps its colour: 3000 K looks warm) or 'light' (each frame's own light: a white reflector stays neutral); default: the model's."""
     label_lights: bool = False
     """Write the current light's name on each frame."""
     timing: bool = False
@@ -105,6 +109,16 @@ class _RelitMixin:
                 )
         return tracks
 
+    def _display_config(self, model):
+        """The model's display transform settings with --display / --white-balance applied."""
+        import dataclasses
+
+        from fluonerf_ns.spectra.display_transform import DisplayTransformConfig
+
+        config = getattr(getattr(model, "display_transform", None), "config", None) or DisplayTransformConfig()
+        changes = {k: v for k, v in (("mode", self.display), ("white_balance", self.white_balance)) if v is not None}  # type: ignore[attr-defined]
+        return dataclasses.replace(config, **changes)
+
     def _relit_requested(self, keys: Optional[List] = None) -> bool:
         return bool(self.light or self.light_sweep or keys)  # type: ignore[attr-defined]
 
@@ -143,6 +157,7 @@ class _RelitMixin:
             depth_far_plane=self.depth_far_plane,  # type: ignore[attr-defined]
             colormap_options=self.colormap_options,  # type: ignore[attr-defined]
             crf=self.crf,  # type: ignore[attr-defined]
+            display_transform=self._display_config(pipeline.model),
         )
         _print_result(result, self.timing)  # type: ignore[attr-defined]
         return result

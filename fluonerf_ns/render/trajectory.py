@@ -3,7 +3,8 @@
 For every frame the model renders its C primary images once (``LightingMixin.primary_stack``, the
 same pass that ``render_primary_images`` makes, which also yields depth and the other outputs);
 each light track is then the coefficient-weighted sum Σ_c a_c I_c of those images, display-encoded
-with the model's exposure and sRGB. Outputs mirror nerfstudio's ``_render_trajectory_video``: MP4
+with the model's exposure and display transform (``fluonerf_ns.spectra.display_transform``: white
+balance and the camera's colour matrix to sRGB by default; ``display_transform`` overrides it). Outputs mirror nerfstudio's ``_render_trajectory_video``: MP4
 through mediapy (``ffmpeg``) or an image sequence, the same rich progress bar, the same handling
 of ``--rendered-output-names`` (``rgb`` is the relit image; any other model output, depth included,
 is shown as ns-render shows it).
@@ -238,10 +239,12 @@ def render_relit_trajectory(
     crf: Optional[float] = None,
     frame_callback: Optional[FrameCallback] = None,
     show_progress: bool = True,
+    display_transform=None,
 ) -> RenderResult:
     """Render ``cameras`` once per frame and write one output per track (or one side by side).
 
-    Every track has one light (coefficients) per camera. Returns the outputs, the lights file and timings.
+    Every track has one light (coefficients) per camera. ``display_transform`` (a
+    ``DisplayTransformConfig``) replaces the model's own. Returns the outputs, the lights file and timings.
     """
     from nerfstudio.model_components import renderers
     from nerfstudio.utils import colormaps
@@ -251,6 +254,10 @@ def render_relit_trajectory(
     if colormap_options is None:
         colormap_options = colormaps.ColormapOptions()
     model = pipeline.model
+    display = getattr(model, "display_transform", None)
+    if display is not None and display_transform is not None:
+        display = display.with_config(display_transform)
+    display_exposure = float(getattr(model.config, "display_exposure", 1.0)) * exposure
     if not hasattr(model, "primary_stack"):
         raise ValueError(f"relit rendering needs a FluoNeRF model, got {type(model).__name__}")
     if not tracks:
@@ -313,7 +320,10 @@ def render_relit_trajectory(
                 track_frames: List[np.ndarray] = []
                 for track, track_coeffs in zip(tracks, coeffs):
                     linear = compose_frame(primaries, track_coeffs[index])
-                    encoded = model.encode_for_display(linear * exposure)
+                    if display is None:
+                        encoded = model.encode_for_display(linear * exposure)
+                    else:
+                        encoded = display.encode(linear, track_coeffs[index], display_exposure)
                     relit = to_uint8(encoded.detach().cpu().float().numpy())
                     if label_lights:
                         relit = draw_label(relit, track.lights[index].text)

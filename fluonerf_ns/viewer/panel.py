@@ -23,6 +23,7 @@ viewer's render loop for a frame at its current resolution, which hits the cache
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from typing import TYPE_CHECKING, Any, Dict, List, Optional
@@ -33,6 +34,7 @@ import torch
 from nerfstudio.viewer.viewer_elements import ViewerControl
 
 from fluonerf_ns.dataparsers.fluonerf_dataparser import COEFFS_KEY
+from fluonerf_ns.spectra.display_transform import DisplayTransform, DisplayTransformConfig
 from fluonerf_ns.spectra.grid import WAVELENGTHS_NM
 from fluonerf_ns.viewer.relight import (
     INTENSITY_RANGE,
@@ -51,6 +53,7 @@ from fluonerf_ns.viewer.relight import (
     Relighter,
     camera_key,
     compose_views,
+    out_of_range,
     slider_step,
     weight_slider_max,
     weights_version,
@@ -66,6 +69,20 @@ LABEL_WIDTH = "LED half width (nm)"
 LABEL_TEMPERATURE = "Colour temperature (K)"
 LABEL_INTENSITY = "Intensity"
 LABEL_SAME_POWER = "Same power as white"
+LABEL_DISPLAY = "Colours"
+
+#: the "Colours" dropdown: how the views turn camera RGB into display colours
+DISPLAY_OPTIONS = {
+    "sRGB, white balance of the viewing light": DisplayTransformConfig("srgb", "viewing"),
+    "sRGB, white balance of each light": DisplayTransformConfig("srgb", "light"),
+    "Camera RGB (the metrics' space)": DisplayTransformConfig("camera", "viewing"),
+}
+#: nerfstudio's "Max res" on CPU: a full render of the default fluonerf-cpu model runs at roughly
+#: 3–6 k rays/s on 2 loaded cores, so 128 px (128×96, 12 k rays) is a first frame in 2–4 s where
+#: the viewer's 512 took a minute (docs/viewer.md)
+CPU_MAX_RES = 128
+#: the sliders each light source owns (the others are hidden: they would show another light's state)
+SOURCE_SLIDERS = {SOURCE_LED: ("peak", "width"), SOURCE_BLACKBODY: ("temperature",)}
 
 
 def weight_label(primary: str) -> str:
@@ -73,10 +90,13 @@ def weight_label(primary: str) -> str:
 
 
 VIEWS_HELP = (
-    "**Views** (Control tab, *Output type*): `rgb` the relit view; `fluorescence` "
-    "|relit − WB(white)|, where the relit view departs from a white balance of the white-light "
-    "view (`white_light`, balanced: `white_balanced`) with gains from a white reflector under "
-    "both lights, seen through the fitted weights; `primary_<name>` one primary alone."
+    "**Views** (Control tab, *Output type*): `rgb` the relit view; `fluorescence` a heuristic, "
+    "not a physical fluorescence term: |relit − WB(white)|, where the relit view departs from a "
+    "white balance of the white-light view (`white_light`, balanced: `white_balanced`). "
+    "Fluorescent surfaces light up, but so do strongly coloured reflectors (e.g. an orange box "
+    "under a warm light); `primary_<name>` one primary alone. **Colours**: sRGB through the "
+    "camera's colour matrix (white balance of the viewing light: relit lights keep their colour), "
+    "or the data set's camera RGB, where the metrics are computed."
 )
 NO_SPECTRA_NOTE = (
     "*This model's data set has no primary spectra: spectral lights (LED, blackbody, illuminants) "
@@ -97,6 +117,22 @@ def evaluation_lights(viewer) -> Dict[str, List[float]]:
     for name, row in zip(names, coeffs.reshape(len(names), -1).tolist()):
         lights.setdefault(str(name), row)
     return lights
+
+
+def view_training_camera(client, cameras, index: int, fov_scale: float = 1.0) -> None:
+    """Move a viser client's camera to training camera ``index`` (its pose; vertical field of
+    view times ``fov_scale``; a level horizon, nerfstudio orients data sets z-up)."""
+    from nerfstudio.viewer.viewer import VISER_NERFSTUDIO_SCALE_RATIO
+
+    c2w = cameras.camera_to_worlds[index].detach().cpu().numpy().astype(np.float64)  # OpenGL: looks along -z
+    fov = 2.0 * math.atan(fov_scale * float(cameras.height[index, 0]) / (2.0 * float(cameras.fy[index, 0])))
+    position = c2w[:3, 3] * VISER_NERFSTUDIO_SCALE_RATIO
+    look_at = position - c2w[:3, 2] * max(float(np.linalg.norm(position)), 1e-3)
+    with client.atomic():
+        client.camera.fov = fov
+        client.camera.up_direction = (0.0, 0.0, 1.0)
+        client.camera.position = position
+        client.camera.look_at = look_at
 
 
 def short_note(note: str, label: str) -> str:
@@ -125,6 +161,11 @@ class RelightingPanel(ViewerControl):
         self._relight_keys: Dict[str, torch.Tensor] = {}
         self._composed_keys: set = set()
         self._weight_max = 1.0
+        self.display: Optional[DisplayTransform] = None
+        """How the views are encoded for display (the model's display transform, or the "Colours" choice)."""
+        self.ignored_inputs: List[str] = []
+        """Out-of-range values the controls sent (typed into a number box), never applied."""
+        self._opened: set = set()
 
     def __getstate__(self) -> Dict[str, Any]:
         """Copies and pickles of a model get a fresh panel (GUI handles and locks do not copy)."""
@@ -153,6 +194,8 @@ class RelightingPanel(ViewerControl):
         self._composed_keys = {VIEW_RGB, VIEW_RGB_LINEAR, PRIMARY_STACK, *self._primary_keys, *self._relight_keys}
         self.choice = LightChoice(manual_weights=tuple(self.relighter.white))
         self.light = self.relighter.light(self.choice)
+        self.display = getattr(model, "display_transform", None)
+        self._exposure = float(getattr(getattr(model, "config", None), "display_exposure", 1.0))
         self.live = True
 
     def _setup(self, viewer: "Viewer") -> None:
@@ -168,6 +211,28 @@ class RelightingPanel(ViewerControl):
         self.attach(model, evaluation_lights(viewer))
         self._build_gui()
         self._sync_gui()
+        if model.device.type == "cpu" and viewer.control_panel.max_res > CPU_MAX_RES:
+            viewer.control_panel._max_res.value = CPU_MAX_RES  # nerfstudio has no config option for it
+        self.viser_server.on_client_connect(self._open_on_scene)
+
+    def _open_on_scene(self, client) -> None:
+        """A new page opens on the first training camera's view (not nerfstudio's default pose,
+        which on a small scene is a close-up of the floor). Waits for the page's first camera."""
+
+        def once(_camera=None) -> None:
+            if client.client_id in self._opened:
+                return
+            self._opened.add(client.client_id)
+            cameras = getattr(getattr(self.viewer.pipeline, "datamanager", None), "train_dataset", None)
+            if cameras is not None and len(cameras.cameras) > 0:
+                view_training_camera(client, cameras.cameras, 0)
+
+        try:
+            client.camera.update_timestamp  # the page has sent its camera
+        except AssertionError:
+            client.camera.on_update(once)
+        else:
+            once()
 
     def _build_gui(self) -> None:
         assert self.relighter is not None and self.viewer is not None
@@ -181,6 +246,13 @@ class RelightingPanel(ViewerControl):
             handles["source"] = gui.add_dropdown(
                 LABEL_SOURCE, relighter.source_options(), initial_value=self.choice.source, hint="The light to relight the view with"
             )
+            if self.display is not None and self.display.mode == "srgb":
+                current = next((k for k, v in DISPLAY_OPTIONS.items() if v == self.display.config), None)
+                options = list(DISPLAY_OPTIONS) if current else [self.display.describe(), *DISPLAY_OPTIONS]
+                handles["display"] = gui.add_dropdown(
+                    LABEL_DISPLAY, options, initial_value=current or options[0],
+                    hint="How camera RGB becomes display colours (metrics always use camera RGB)",
+                )
             if relighter.spectral:
                 handles["peak"] = gui.add_slider(
                     LABEL_PEAK, *LED_PEAK_RANGE_NM, 1.0, self.choice.led_peak_nm,
@@ -217,6 +289,8 @@ class RelightingPanel(ViewerControl):
             handles["help"] = gui.add_markdown(VIEWS_HELP)
 
         handles["source"].on_update(self._on_source)
+        if "display" in handles:
+            handles["display"].on_update(self._on_display)
         for name in ("peak", "width", "temperature"):
             if name in handles:
                 handles[name].on_update(lambda event, name=name: self._on_light_slider(name, event))
@@ -238,11 +312,32 @@ class RelightingPanel(ViewerControl):
                 self.choice.manual_weights = tuple(float(h.value) for h in self._weights)
         self._changed()
 
+    def _on_display(self, event) -> None:
+        if event.client is None or self.display is None:
+            return
+        config = DISPLAY_OPTIONS.get(event.target.value)
+        if config is not None:
+            with self._lock:
+                self.display = self.display.with_config(config)
+            self.request_frame()
+
+    def _rejected(self, field: str, value: float) -> bool:
+        """Whether a control's value lies outside its range (a number box sends every keystroke:
+        "5" on the way to "5000"); such values are noted and never applied."""
+        problem = out_of_range(field, value)
+        if problem:
+            self.ignored_inputs.append(problem)
+            self._update_status(f"ignored: {problem}")
+        return problem is not None
+
     def _on_light_slider(self, name: str, event) -> None:
         if event.client is None:
             return
+        value = float(event.target.value)
+        field = {"peak": "led_peak_nm", "width": "led_half_width_nm", "temperature": "temperature_k"}[name]
+        if self._rejected(field, value):
+            return
         with self._lock:
-            value = float(event.target.value)
             if name == "peak":
                 self.choice.led_peak_nm, self.choice.source = value, SOURCE_LED
             elif name == "width":
@@ -252,7 +347,7 @@ class RelightingPanel(ViewerControl):
         self._changed()
 
     def _on_intensity(self, event) -> None:
-        if event.client is None:
+        if event.client is None or self._rejected("intensity", float(event.target.value)):
             return
         with self._lock:
             previous, self.choice.intensity = self.choice.intensity, float(event.target.value)
@@ -270,7 +365,12 @@ class RelightingPanel(ViewerControl):
         self._changed()
 
     def _on_weight(self, index: int, event) -> None:
+        value = float(event.target.value)
         if event.client is None:
+            return
+        if not (math.isfinite(value) and 0.0 <= value <= self._weight_max):
+            self.ignored_inputs.append(f"weight {value:g} is outside 0–{self._weight_max:g}")
+            self._update_status(f"ignored: {self.ignored_inputs[-1]}")
             return
         with self._lock:
             weights = [float(h.value) for h in self._weights]
@@ -358,6 +458,16 @@ class RelightingPanel(ViewerControl):
         self.cache.put(key, entry)
         return entry
 
+    def encode(self, linear: torch.Tensor, coeffs: torch.Tensor) -> torch.Tensor:
+        """The display encoding of the views (``Encode``): the panel's display transform."""
+        with self._lock:
+            display = self.display
+        if display is None:
+            from fluonerf_ns.data.image_io import linear_to_srgb
+
+            return linear_to_srgb(linear * self._exposure)
+        return display.encode(linear, coeffs, self._exposure)
+
     def outputs_for_camera(self, model, camera, obb_box=None) -> Dict[str, torch.Tensor]:
         """The model's outputs for a viewer camera: cached primary images, recomposed under the panel's light."""
         assert self.relighter is not None
@@ -365,9 +475,7 @@ class RelightingPanel(ViewerControl):
         hits = self.cache.hits
         entry = self.primary_images(model, camera, obb_box)
         kind = "recomposed" if self.cache.hits > hits else "full render"
-        outputs = compose_views(
-            self.relighter, entry.stack, self.coeffs(), model.encode_for_display, self._primary_keys, self._relight_keys
-        )
+        outputs = compose_views(self.relighter, entry.stack, self.coeffs(), self.encode, self._primary_keys, self._relight_keys)
         outputs.update(entry.extras)
         if self.viewer is not None:  # what the viewer will show, computed here so that the timing includes it
             control = self.viewer.control_panel
@@ -403,6 +511,12 @@ class RelightingPanel(ViewerControl):
             handle = self._handles.get(name)
             if handle is not None and handle.value != value:
                 handle.value = value
+        # a slider shows the chosen light's state: those of other sources are hidden
+        owned = SOURCE_SLIDERS.get(source, ())
+        for name in ("peak", "width", "temperature"):
+            handle = self._handles.get(name)
+            if handle is not None and handle.visible != (name in owned):
+                handle.visible = name in owned
         if source != SOURCE_MANUAL:
             for handle, value in zip(self._weights, light.coeffs):
                 clipped = float(np.clip(value, 0.0, self._weight_max))
@@ -436,10 +550,10 @@ class RelightingPanel(ViewerControl):
             )
         return "  \n".join(lines)
 
-    def _update_status(self) -> None:
+    def _update_status(self, extra: str = "") -> None:
         handle = self._handles.get("status")
         if handle is not None:
-            handle.content = self.status_text()
+            handle.content = self.status_text() + (f"  \n⚠ {extra}" if extra else "")
 
     def _figure(self):
         """Plotly figure: the target spectrum, its fit by the primaries and each primary's share."""

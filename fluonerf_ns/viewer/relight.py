@@ -54,11 +54,29 @@ LED_PEAK_RANGE_NM = (360.0, 700.0)
 LED_HALF_WIDTH_RANGE_NM = (2.0, 60.0)
 TEMPERATURE_RANGE_K = (1500.0, 10000.0)
 INTENSITY_RANGE = (0.0, 4.0)
+#: the range of each slider-set field of ``LightChoice`` (what reaches the fit must lie inside)
+CHOICE_RANGES = {
+    "led_peak_nm": ("LED peak", "nm", LED_PEAK_RANGE_NM),
+    "led_half_width_nm": ("LED half width", "nm", LED_HALF_WIDTH_RANGE_NM),
+    "temperature_k": ("colour temperature", "K", TEMPERATURE_RANGE_K),
+    "intensity": ("intensity", "", INTENSITY_RANGE),
+}
+
+
+def out_of_range(name: str, value: float) -> Optional[str]:
+    """Why ``value`` cannot be the choice's field ``name`` (outside its slider's range), or None."""
+    label, unit, (low, high) = CHOICE_RANGES[name]
+    if not (math.isfinite(value) and low <= value <= high):
+        return f"{label} {value:g} {unit} is outside {low:g}–{high:g} {unit}".replace("  ", " ")
+    return None
 
 #: CIE / colour-science illuminants offered as presets (those colour-science ships)
 PRESET_ILLUMINANTS = ("D65", "D50", "A", "FL2", "FL11", "LED-B3", "LED-B5", "LED-RGB1", "LED-V2")
 #: narrow-band LEDs offered as presets (peak nm)
 PRESET_LED_PEAKS_NM = (365, 405, 450, 470, 525, 590, 625)
+
+Encode = Callable[[Tensor, Tensor], Tensor]
+"""Display encoding of a linear camera-RGB image under a light: (image [..., 3], coefficients [C]) -> encoded."""
 
 #: outputs that the panel recomposes from the primary images (everything else is cached)
 VIEW_RGB = "rgb"
@@ -197,6 +215,10 @@ class Relighter:
             return ComposedLight(np.clip(weights, 0.0, None), "hand-set weights")
         if choice.source in (SOURCE_LED, SOURCE_BLACKBODY) and not self.spectral:
             raise ValueError(f"{choice.source} needs primary spectra")
+        for name in CHOICE_RANGES:  # never fit a light outside the controls' ranges (e.g. a 5 K blackbody)
+            problem = out_of_range(name, float(getattr(choice, name)))
+            if problem:
+                raise ValueError(problem)
         notes: List[str] = []
         target = self.target_spectrum(choice)
         fit = None
@@ -253,8 +275,9 @@ class Relighter:
         under_white = white @ reflector
         return under_light / under_white.clamp_min(1e-12)
 
-    def views(self, stack: Tensor, coeffs: Sequence[float], encode: Callable[[Tensor], Tensor]) -> "LazyOutputs":
-        """The views from linear primary images [..., C, 3]; ``encode`` is the display encoding.
+    def views(self, stack: Tensor, coeffs: Sequence[float], encode: "Encode") -> "LazyOutputs":
+        """The views from linear primary images [..., C, 3]; ``encode(linear, coeffs)`` is the
+        display encoding of an image under the light ``coeffs``.
 
         Each view is computed when first read: the viewer shows one or two outputs per frame.
         """
@@ -264,10 +287,10 @@ class Relighter:
         white = once(lambda: torch.einsum("c,...cd->...d", white_t, stack))
         balanced = once(lambda: white() * self.white_balance_gains(coeffs_t, stack))
         views = LazyOutputs()
-        views.set_lazy(VIEW_RGB, lambda: encode(relit()))
-        views.set_lazy(VIEW_FLUORESCENCE, lambda: encode((relit() - balanced()).abs()))
-        views.set_lazy(VIEW_WHITE, lambda: encode(white()))
-        views.set_lazy(VIEW_WHITE_BALANCED, lambda: encode(balanced()))
+        views.set_lazy(VIEW_RGB, lambda: encode(relit(), coeffs_t))
+        views.set_lazy(VIEW_FLUORESCENCE, lambda: encode((relit() - balanced()).abs(), coeffs_t))
+        views.set_lazy(VIEW_WHITE, lambda: encode(white(), white_t))
+        views.set_lazy(VIEW_WHITE_BALANCED, lambda: encode(balanced(), coeffs_t))
         views.set_lazy(VIEW_RGB_LINEAR, lambda: relit().clamp(0.0, 1.0))
         return views
 
@@ -347,7 +370,7 @@ def compose_views(
     relighter: Relighter,
     stack: Tensor,
     coeffs: Sequence[float],
-    encode: Callable[[Tensor], Tensor],
+    encode: "Encode",
     primary_keys: Sequence[str],
     relight_keys: Mapping[str, Tensor],
 ) -> LazyOutputs:
@@ -357,11 +380,13 @@ def compose_views(
     outputs = LazyOutputs()
     for key in (VIEW_RGB, VIEW_FLUORESCENCE, VIEW_WHITE, VIEW_WHITE_BALANCED):
         outputs.set_lazy(key, lambda key=key: views[key])
+    alone = torch.eye(relighter.num_primaries, dtype=stack.dtype, device=stack.device)
     for index, key in enumerate(primary_keys):
-        outputs.set_lazy(key, lambda index=index: encode(stack[..., index, :]))
+        outputs.set_lazy(key, lambda index=index: encode(stack[..., index, :], alone[index]))
     for key, relight_coeffs in relight_keys.items():
         outputs.set_lazy(
-            key, lambda relight_coeffs=relight_coeffs: encode(torch.einsum("c,...cd->...d", relight_coeffs.to(stack), stack))
+            key,
+            lambda c=relight_coeffs: encode(torch.einsum("c,...cd->...d", c.to(stack), stack), c.to(stack)),
         )
     outputs.set_lazy(VIEW_RGB_LINEAR, lambda: views[VIEW_RGB_LINEAR])
     return outputs

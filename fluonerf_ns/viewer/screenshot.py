@@ -11,7 +11,6 @@ requested resolution has arrived. Needs what ``fluonerf_ns.viewer.browser`` need
 from __future__ import annotations
 
 import argparse
-import math
 import time
 from pathlib import Path
 from typing import List, Optional, Sequence, Tuple
@@ -22,21 +21,12 @@ from fluonerf_ns.viewer.browser import Page, browser_missing, headless_chromium,
 
 
 def set_view_to_training_camera(viewer, index: int, fov_scale: float = 1.0) -> None:
-    """Move every client's camera to training camera ``index`` (pose, and vertical field of view
-    times ``fov_scale``)."""
-    from nerfstudio.viewer.viewer import VISER_NERFSTUDIO_SCALE_RATIO
+    """Move every client's camera to training camera ``index`` (see ``view_training_camera``)."""
+    from fluonerf_ns.viewer.panel import view_training_camera
 
     cameras = viewer.pipeline.datamanager.train_dataset.cameras
-    c2w = cameras.camera_to_worlds[index].cpu().numpy().astype(np.float64)  # OpenGL: looks along -z, up +y
-    fov = 2.0 * math.atan(fov_scale * float(cameras.height[index, 0]) / (2.0 * float(cameras.fy[index, 0])))
-    position = c2w[:3, 3] * VISER_NERFSTUDIO_SCALE_RATIO
-    look_at = position - c2w[:3, 2] * float(np.linalg.norm(position))
     for client in viewer.viser_server.get_clients().values():
-        with client.atomic():
-            client.camera.fov = fov
-            client.camera.up_direction = (0.0, 0.0, 1.0)  # level horizon: nerfstudio orients data sets z-up
-            client.camera.position = position
-            client.camera.look_at = look_at
+        view_training_camera(client, cameras, index, fov_scale)
 
 
 def wait_for_frame(panel, page: Page, size: Tuple[int, int], after: float, timeout: float = 600.0) -> None:
