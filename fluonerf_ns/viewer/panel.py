@@ -166,6 +166,8 @@ class RelightingPanel(ViewerControl):
         self.ignored_inputs: List[str] = []
         """Out-of-range values the controls sent (typed into a number box), never applied."""
         self._opened: set = set()
+        self.last_change = 0.0
+        """time.monotonic() of the last light change from the controls."""
 
     def __getstate__(self) -> Dict[str, Any]:
         """Copies and pickles of a model get a fresh panel (GUI handles and locks do not copy)."""
@@ -411,6 +413,7 @@ class RelightingPanel(ViewerControl):
         return light
 
     def _changed(self) -> None:
+        self.last_change = time.monotonic()
         self._update_light()
         self.request_frame()  # first: the frame needs only the coefficients
         self._sync_gui()
