@@ -81,6 +81,8 @@ DISPLAY_OPTIONS = {
 #: 3–6 k rays/s on 2 loaded cores, so 128 px (128×96, 12 k rays) is a first frame in 2–4 s where
 #: the viewer's 512 took a minute (docs/viewer.md)
 CPU_MAX_RES = 128
+#: seconds without a light change before the plot is redrawn (0: at once)
+PLOT_DELAY_S = 0.3
 #: the sliders each light source owns (the others are hidden: they would show another light's state)
 SOURCE_SLIDERS = {SOURCE_LED: ("peak", "width"), SOURCE_BLACKBODY: ("temperature",)}
 
@@ -167,6 +169,7 @@ class RelightingPanel(ViewerControl):
         """Out-of-range values the controls sent (typed into a number box), never applied."""
         self._opened: set = set()
         self.last_change = 0.0
+        self._plot_timer: Optional[threading.Timer] = None
         """time.monotonic() of the last light change from the controls."""
 
     def __getstate__(self) -> Dict[str, Any]:
@@ -526,8 +529,28 @@ class RelightingPanel(ViewerControl):
                 if abs(float(handle.value) - clipped) > 1e-9:
                     handle.value = clipped
         if "plot" in self._handles:
-            self._handles["plot"].figure = self._figure()
+            self._schedule_plot()
         self._update_status()
+
+    def _schedule_plot(self) -> None:
+        """Redraw the plot once the light has stopped changing for ``PLOT_DELAY_S``: building and
+        sending a plotly figure, and drawing it in the page, would otherwise hold up the frame."""
+        with self._lock:
+            if self._plot_timer is not None:
+                self._plot_timer.cancel()
+            if PLOT_DELAY_S <= 0:
+                self._plot_timer = None
+            else:
+                self._plot_timer = threading.Timer(PLOT_DELAY_S, self._update_plot)
+                self._plot_timer.daemon = True
+                self._plot_timer.start()
+                return
+        self._update_plot()
+
+    def _update_plot(self) -> None:
+        handle = self._handles.get("plot")
+        if handle is not None:
+            handle.figure = self._figure()
 
     def status_text(self) -> str:
         assert self.relighter is not None
