@@ -1,8 +1,12 @@
 """The relighting panel in a real browser.
 
 A small model is trained with ``ns-train`` on CPU, nerfstudio's viewer is started on it in this
-process (as ``ns-viewer --load-config`` does, bound to 127.0.0.1), and headless Chromium moves the
-LED-peak slider in the page from blue to red. The screenshots must change the way the
+process (as ``ns-viewer --load-config`` does, bound to 127.0.0.1), and headless Chromium drives
+the panel. The page must open on training camera 0's view at the CPU default resolution, with
+White chosen the LED and temperature sliders are hidden; the LED source is chosen (450 nm), its
+peak slider moved to 630 nm, then the blackbody source is chosen and 3000 typed into the
+temperature's number box key by key (3, 30 and 300 K must never reach the fit). A 3000 K light
+must raise red against blue relative to the white light. The screenshots must change the way the
 coefficients predict: the primaries are screenshot one at a time through the viewer's output
 dropdown, recomposed with the weights the page shows after each slider move, and compared with
 the relit screenshots (mean colours of regions away from the GUI panel). Screenshots are kept in
@@ -36,7 +40,7 @@ from tests.tiny_dataset import write_tiny_dataset
 from tests.trained_model import train_with_ns_train
 
 ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts" / "viewer"
-TIME_LIMIT_S = 290  # the whole test, training included (under 3 minutes)
+TIME_LIMIT_S = 240  # the whole test, training included (about 3 minutes on 2 idle cores)
 PAGE_SIZE = (1200, 800)
 #: the part of the page (x, y, width, height) screenshot while polling: the 3D view away from the
 #: GUI panel (right), the title bar and the axes gizmo (bottom left)
