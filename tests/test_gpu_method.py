@@ -64,7 +64,8 @@ def test_the_gpu_method_builds_and_trains_on_cpu(tmp_path):
     # the camera optimiser was trained: the pose corrections moved off zero, finitely
     adjustment = model.camera_optimizer.pose_adjustment
     assert adjustment.shape[-1] == 6 and torch.isfinite(adjustment).all() and adjustment.abs().max() > 0
-    # a training batch under autocast, as the trainer runs it: a finite loss, a float32 composition
+    # nerfstudio's Trainer turns autocast off on CPU, so run a training batch under autocast here, as the
+    # trainer does on a GPU: a finite loss and a float32 composition
     model.train()
     with torch.autocast("cpu", dtype=torch.bfloat16):
         ray_bundle, batch = pipeline.datamanager.next_train(0)
