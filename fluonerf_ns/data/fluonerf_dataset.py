@@ -10,7 +10,8 @@ import torch
 from nerfstudio.data.datasets.base_dataset import InputDataset
 from nerfstudio.data.utils.data_utils import get_image_mask_tensor_from_path
 
-from fluonerf_ns.data.image_io import cv2, linear_to_srgb, read_linear_image
+from fluonerf_ns.data.image_io import cv2  # image_io enables OpenEXR before cv2's first import
+from fluonerf_ns.data.image_io import linear_to_srgb, read_linear_image
 from fluonerf_ns.data.light_spec import FluoNeRFDataError
 
 

@@ -12,7 +12,7 @@ import dataclasses
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Dict, List, Literal, Optional, Sequence, Tuple, Type, Union, get_args, get_origin, get_type_hints
+from typing import Any, Dict, List, Literal, Optional, Tuple, Type, Union, get_args, get_origin, get_type_hints
 
 import numpy as np
 import torch
