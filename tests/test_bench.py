@@ -83,9 +83,12 @@ def test_quick_path_on_a_tiny_scene_writes_its_files_and_ns_eval_reads_a_run(tmp
     for run in results["runs"].values():
         assert [p["fraction"] for p in run["curve"]] == [0.5, 1.0]
         assert run["curve"][-1]["step"] == run["iterations"]
-        assert set(run["curve"][-1]["summary"]) == {"RP", "P", "PB", "BG", "GY", "YR", "W", "all"}
+        # the display's Munsell hues and W, plus the lights outside the C, M, Y cone (presets.DISPLAY_EXTRA_TEST_LIGHTS)
+        assert set(run["curve"][-1]["summary"]) == {"RP", "P", "PB", "BG", "GY", "YR", "W", "A", "blackbody:3000", "R", "all"}
+        if run["name"] != "wnerf-cpu":  # models with primary spectra are also scored with the former fit
+            assert set(run["curve"][-1]["summary_nonnegative_coefficients"]) == set(run["curve"][-1]["summary"])
     refs = results["references"]["pumpkin-display"]
-    assert {"oracle_primaries_response", "oracle_primaries_spectral", "oracle_white_balance"} <= set(refs)
+    assert {"oracle_primaries_response", "oracle_primaries_spectral", "oracle_primaries_nonnegative_coefficients", "oracle_white_balance"} <= set(refs)
     with open(out / "curves.csv") as handle:
         assert len(list(csv.DictReader(handle))) == 2 * len(names)
     assert len(json.loads((out / "findings.json").read_text())) == 5
