@@ -85,7 +85,7 @@ def test_quick_path_on_a_tiny_scene_writes_its_files_and_ns_eval_reads_a_run(tmp
         assert run["curve"][-1]["step"] == run["iterations"]
         # the display's Munsell hues and W, plus the lights outside the C, M, Y cone (presets.DISPLAY_EXTRA_TEST_LIGHTS)
         assert set(run["curve"][-1]["summary"]) == {"RP", "P", "PB", "BG", "GY", "YR", "W", "A", "blackbody:3000", "R", "all"}
-        if run["name"] != "wnerf-cpu":  # models with primary spectra are also scored with the former fit
+        if run["name"] == "fluonerf-cpu":  # a model with primary spectra is also scored with the former fit
             assert set(run["curve"][-1]["summary_nonnegative_coefficients"]) == set(run["curve"][-1]["summary"])
     refs = results["references"]["pumpkin-display"]
     assert {"oracle_primaries_response", "oracle_primaries_spectral", "oracle_primaries_nonnegative_coefficients", "oracle_white_balance"} <= set(refs)
