@@ -95,7 +95,7 @@ def split_frames(
         if centre < UV_EDGE_NM:
             notes.append("UV: the camera sees little of it directly (fluorescence)")
         if relative[i] < DIM_FRACTION:
-            notes.append(f"dim: {relative[i]:.1%} of the brightest primary's signal, exposure x{exposure[i]:.3g}")
+            notes.append(f"dim: {100 * relative[i]:.2g}% of the brightest primary's signal, exposure x{exposure[i]:.3g}")
         if deficit[i] > 1.0 + 1e-9:
             notes.append(f"exposure capped at x{max_relative_exposure:g}: more frames make up the remaining x{deficit[i]:.3g}")
         plans.append(FramePlan(name, centre, float(relative[i]), float(exposure[i]), int(frames[i]), "; ".join(notes)))

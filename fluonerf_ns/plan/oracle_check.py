@@ -115,13 +115,14 @@ class PlanOracleCheck:
                 scores = np.array([aggregate(e.per_target, name) for e in errors])
                 chosen = int(np.argmin(scores))
                 rho = float(scipy.stats.spearmanr(-scores, measured).statistic)
+                rank = 1 + int(np.sum(measured > measured[chosen]))
                 row["objectives"][name] = {
                     "leds": [peaks[i] for i in subsets[chosen]], "predicted": float(scores[chosen]), "psnr": float(measured[chosen]),
-                    "gap_db": float(measured[best_measured] - measured[chosen]), "spearman": rho,
+                    "gap_db": float(measured[best_measured] - measured[chosen]), "measured_rank": rank, "spearman": rho,
                 }
                 print(f"  objective {name:>14}: planner picks {row['objectives'][name]['leds']} nm, predicted {scores[chosen]:.3%}, "
-                      f"measured {measured[chosen]:.2f} dB (gap to best {measured[best_measured] - measured[chosen]:.2f} dB); "
-                      f"Spearman(predicted, measured) over {len(subsets)} subsets = {rho:.3f}")
+                      f"measured {measured[chosen]:.2f} dB (gap to best {measured[best_measured] - measured[chosen]:.2f} dB, "
+                      f"measured rank {rank} of {len(subsets)}); Spearman(predicted, measured) = {rho:.3f}")
             if k == 12:
                 greedy = tuple(peaks.index(p) for p in select_led_peaks(12))
                 row["generator_default"] = {"leds": [peaks[i] for i in greedy], "psnr": float(measured[subsets.index(greedy)])}

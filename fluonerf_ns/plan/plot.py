@@ -33,7 +33,8 @@ def plot_plan(plan, path: Path) -> None:
     axis.plot([], [], color="0.6", linewidth=0.8, linestyle="--", label="not chosen")
     axis.set_title(f"{len(chosen)} of {len(plan.candidates)} candidate primaries chosen (peak-normalised)")
     axis.set_xlabel("wavelength, nm")
-    axis.legend(fontsize=7, ncol=min(8, len(chosen) + 1), loc="upper right")
+    axis.set_ylim(0.0, 1.45)  # room for the legend above the peaks
+    axis.legend(fontsize=7, ncol=min(9, len(chosen) + 1), loc="upper center")
     axis.grid(True, alpha=0.3)
 
     chosen_spectra = plan.chosen_spectra
