@@ -169,3 +169,18 @@ def test_bad_inputs_get_one_clear_message(tmp_path, monkeypatch, capsys):
     error = _cli_error(monkeypatch, capsys, "--camera", "Nikon 9999", "--output-dir", str(out))
     assert "camera: unknown camera 'Nikon 9999'" in error
     assert not out.exists()
+
+
+def test_display_channels_and_a_sensitivity_csv_camera(tmp_path):
+    from fluonerf_ns.plan.sources import read_camera
+    from fluonerf_ns.spectra.lights import display_primaries
+
+    display = read_spectra(["display:Apple Studio Display"], "candidates")
+    assert display.names == [f"display:Apple Studio Display:{c}" for c in "RGB"]
+    np.testing.assert_allclose(display.spectra, np.clip(display_primaries("Apple Studio Display"), 0, None))
+    path = tmp_path / "camera.csv"
+    write_spectra_csv(path, ["R", "G", "B"], camera_sensitivities())
+    camera = read_camera(str(path))
+    assert camera.fit_name is None
+    np.testing.assert_allclose(camera.sensitivities, camera_sensitivities(), atol=1e-8)
+    assert camera.sensitive_range_nm() == read_camera("Nikon 5100 (NPL)").sensitive_range_nm()
