@@ -187,7 +187,7 @@ def test_a_frame_under_one_primary_trains_only_that_primarys_field(rgbnerf):
     before = [copy.deepcopy(m.state_dict()) for m in model.members]
     torch.optim.SGD(model.parameters(), lr=1.0).step()
     for c, member in enumerate(model.members):
-        changed = any(not torch.equal(before[c][k], v) for k, v in member.state_dict().items())
+        changed = any(not torch.equal(before[c][k], v) for k, v in member.state_dict().items() if isinstance(v, torch.Tensor))
         assert changed == (c == 1)
 
 
