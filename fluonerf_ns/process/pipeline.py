@@ -554,8 +554,11 @@ class Processor:
         if not train:
             raise ProcessError("no training frame left after the test/validation split")
         if not test:
-            test = val = train[:1]
-            self.warn("no test frames: the first training frame doubles as test/validation frame")
+            # a test frame the model trained on measures nothing (the dataparser refuses it): hold one out
+            if len(train) < 2:
+                raise ProcessError("no test frame and only one training frame: nothing can be held out")
+            test = val = [train.pop()]
+            self.warn(f"no test frames: holding out the last training frame ({test[0].name}) as test/validation frame")
         return {
             "train_filenames": [self.file_path(f) for f in train],
             "val_filenames": [self.file_path(f) for f in val],
