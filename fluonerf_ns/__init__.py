@@ -1,14 +1,9 @@
-"""fluonerf_ns: FluoNeRF for nerfstudio — novel views of fluorescent scenes under novel light spectra."""
+"""fluonerf_ns: FluoNeRF for nerfstudio — novel views of fluorescent scenes under novel light spectra.
 
-from fluonerf_ns.render import ffmpeg as _ffmpeg
-from fluonerf_ns.utils import checkpoint_compat as _checkpoint_compat
-
-_checkpoint_compat.install()
-
-# ns-render refuses to start without an ffmpeg on PATH; the imageio-ffmpeg wheel ships one.
-try:
-    _ffmpeg.ensure_ffmpeg_on_path()
-except RuntimeError:
-    pass
+Importing the package (nerfstudio imports every installed plugin on every ``ns-*`` command) changes
+nothing outside it: the torch checkpoint allowlist is registered when a FluoNeRF model is built
+(``fluonerf_ns.models.lighting``), and an ``ffmpeg`` is put on PATH when a trained FluoNeRF model is
+loaded or a video is written (``fluonerf_ns.utils.ffmpeg``).
+"""
 
 __version__ = "0.1.0"

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import os
+import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import torch
 
@@ -11,7 +14,7 @@ from tests.tiny_dataset import write_tiny_dataset
 from tests.trained_model import train_with_ns_train
 
 
-def test_eval_setup_loads_a_fluonerf_checkpoint(tmp_path):
+def test_eval_setup_loads_a_fluonerf_checkpoint(tmp_path, monkeypatch):
     from nerfstudio.utils.eval_utils import eval_setup
 
     config_path = train_with_ns_train(write_tiny_dataset(tmp_path / "scene"), tmp_path / "outputs", iterations=10)
@@ -23,7 +26,13 @@ def test_eval_setup_loads_a_fluonerf_checkpoint(tmp_path):
         capture_output=True, text=True,
     )
     assert plain.returncode != 0 and "weights_only" in plain.stderr
+    # ns-render looks for ffmpeg right after eval_setup: loading the model puts one on PATH, under the cache
+    no_ffmpeg = [d for d in os.environ.get("PATH", "").split(os.pathsep) if d and not (Path(d) / "ffmpeg").exists()]
+    monkeypatch.setenv("PATH", os.pathsep.join(no_ffmpeg))
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    assert shutil.which("ffmpeg") is None
     _, pipeline, loaded_path, step = eval_setup(config_path, test_mode="test")
+    assert Path(shutil.which("ffmpeg")).parent == tmp_path / "cache" / "fluonerf_ns" / "ffmpeg-bin"
     assert loaded_path == checkpoints[0]
     assert step == 9
     outputs = pipeline.model.get_outputs_for_camera(pipeline.datamanager.eval_dataset.cameras[0:1])

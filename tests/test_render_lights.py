@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from fluonerf_ns.render.ffmpeg import ensure_ffmpeg_on_path, read_video
+from fluonerf_ns.utils.ffmpeg import ensure_ffmpeg_on_path, read_video
 from fluonerf_ns.render.lights import (
     LightContext,
     LightKey,

@@ -19,7 +19,7 @@ import pytest
 import torch
 
 from fluonerf_ns.data.image_io import write_linear_png16
-from fluonerf_ns.render.ffmpeg import ffmpeg_bin_dir, read_video
+from fluonerf_ns.utils.ffmpeg import ffmpeg_bin_dir, read_video
 from fluonerf_ns.spectra.camera import camera_response, camera_sensitivities
 from fluonerf_ns.spectra.fitting import fit_light
 from fluonerf_ns.spectra.lights import display_light, named_light

@@ -16,6 +16,8 @@ from nerfstudio.utils import colormaps
 from fluonerf_ns.data.image_io import linear_to_srgb
 from fluonerf_ns.dataparsers.fluonerf_dataparser import COEFFS_KEY
 from fluonerf_ns.models.superposition import compose
+from fluonerf_ns.utils import checkpoint_compat
+from fluonerf_ns.utils.ffmpeg import ensure_ffmpeg_on_path
 
 PRIMARY_STACK = "primary_linear"
 
@@ -41,6 +43,9 @@ class LightingMixin:
     relight_names: List[str]
 
     def setup_lighting(self, default_num_primaries: int = 3) -> None:
+        # nerfstudio's eval_setup and trainer build the pipeline before torch.load reads a checkpoint,
+        # and give no hook around that load: building a FluoNeRF model is the narrowest place.
+        checkpoint_compat.install()
         info = self.kwargs.get("metadata", {}).get("fluonerf")  # type: ignore[attr-defined]
         if info is None:
             raise ValueError("FluoNeRF models need the fluonerf-data dataparser (no light metadata found)")
@@ -66,6 +71,18 @@ class LightingMixin:
 
         # nerfstudio's viewer finds this ViewerControl on the model and sets up the relighting panel
         self.relighting_panel = RelightingPanel()
+
+    def load_state_dict(self, state_dict, strict: bool = True, **kwargs):
+        """nerfstudio's pipeline loads a checkpoint through here (ns-render, ns-eval, ns-viewer, resume).
+
+        ``ns-render`` checks ``shutil.which("ffmpeg")`` right after its ``eval_setup``, with no plugin
+        code in between: loading a trained FluoNeRF model is the narrowest place to put one on PATH.
+        """
+        try:
+            ensure_ffmpeg_on_path()
+        except RuntimeError:  # a render will say so; loading itself needs no ffmpeg
+            pass
+        return super().load_state_dict(state_dict, strict=strict, **kwargs)  # type: ignore[misc]
 
     def get_outputs_for_camera(self, camera, obb_box=None) -> Dict[str, Tensor]:
         """While the viewer's relighting panel is live, it answers cameras without a light (cached, recomposed)."""

@@ -1,6 +1,5 @@
 """Relit renders of trained FluoNeRF models: ``fluonerf-render``, light keyframes and sweeps.
 
-- ``ffmpeg``: an ``ffmpeg`` on PATH from the imageio-ffmpeg wheel, and an MP4 reader;
 - ``lights``: light specifications, light keyframes and their interpolation into per-frame coefficients;
 - ``trajectory``: the render loop (one field evaluation per frame, recomposed for every light);
 - ``cli``: the ``fluonerf-render`` command, built on ns-render's own subcommand classes.

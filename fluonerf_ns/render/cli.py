@@ -28,7 +28,7 @@ from nerfstudio.scripts.render import RenderCameraPath, RenderInterpolated, Spir
 from nerfstudio.utils import colormaps
 from nerfstudio.utils.rich_utils import CONSOLE
 
-from fluonerf_ns.render.ffmpeg import ensure_ffmpeg_on_path
+from fluonerf_ns.utils.ffmpeg import ensure_ffmpeg_on_path
 from fluonerf_ns.render.lights import (
     LightContext,
     LightKey,

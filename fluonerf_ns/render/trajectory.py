@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from fluonerf_ns.render.ffmpeg import ensure_ffmpeg_on_path
+from fluonerf_ns.utils.ffmpeg import ensure_ffmpeg_on_path
 from fluonerf_ns.render.lights import LightTrack, write_tracks_json
 
 Layout = Literal["separate", "side-by-side"]
