@@ -97,3 +97,20 @@ def test_quick_path_on_a_tiny_scene_writes_its_files_and_ns_eval_reads_a_run(tmp
     ComputePSNR(load_config=Path(run["checkpoint_config"]), output_path=tmp_path / "eval.json").main()
     metrics = json.loads((tmp_path / "eval.json").read_text())["results"]
     assert {"psnr", "ssim", "per_light/all/psnr", "per_light/PB/psnr_edges"} <= set(metrics)
+
+    # one per-light evaluation for every method: fluonerf's ns-eval JSON has the baselines' per-light keys,
+    # and each method's per-light numbers are the bench's own final ones (the same evaluator). The bench
+    # scored the model in memory, ns-eval a loaded checkpoint, which lacks nerfacto's proposal-weight
+    # annealing state: sampling differs a little (0.002 dB measured), hence 0.05 dB
+    per_light_keys, gaps_db = {}, {}
+    for run in results["runs"].values():
+        output = tmp_path / f"eval-{run['name']}.json"
+        ComputePSNR(load_config=Path(run["checkpoint_config"]), output_path=output).main()
+        written = json.loads(output.read_text())["results"]
+        per_light_keys[run["name"]] = {k for k in written if k.startswith("per_light/")}
+        final = run["curve"][-1]["summary"]
+        for light in ("PB", "all"):
+            gaps_db[(run["name"], light)] = abs(written[f"per_light/{light}/psnr"] - final[light]["psnr"])
+    assert per_light_keys["fluonerf-cpu"] == per_light_keys["wnerf-cpu"] == per_light_keys["rgbnerf-cpu"]
+    assert "per_light/PB/psnr_edges" in per_light_keys["fluonerf-cpu"]
+    assert max(gaps_db.values()) < 0.05, gaps_db

@@ -2,7 +2,7 @@
 
 Every row uses ``fluonerf_ns.eval.relighting_metrics.image_metrics`` (PSNR / SSIM on 8-bit sRGB,
 linear PSNR / SSIM, CIEDE2000, normalised colour, masked to fluorescent pixels and depth edges)
-plus a few numbers about where the error sits (``where_metrics``).
+plus a few numbers about where the error sits (``where_metrics``), all in ``fluonerf_ns.eval``.
 """
 
 from __future__ import annotations
@@ -12,100 +12,24 @@ from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
-import torch
 
 from fluonerf_ns.baselines.white_balance import dataset_camera, white_balance_gains
-from fluonerf_ns.dataparsers.fluonerf_dataparser import COEFFS_KEY
-from fluonerf_ns.eval.relighting_metrics import (
-    _psnr,
-    aggregate,
-    encode_8bit,
-    image_metrics,
-    load_ground_truth,
-    load_masks,
-    test_frames,
-)
-from fluonerf_ns.eval.evaluate import reference_rows
-from fluonerf_ns.models.superposition import compose
+from fluonerf_ns.eval.evaluate import evaluate_pipeline, reference_rows
+from fluonerf_ns.eval.relighting_metrics import encode_8bit, frame_metrics, test_frames
 from fluonerf_ns.spectra.camera import camera_sensitivities
 from fluonerf_ns.spectra.fitting import LightFitConfig, fit_light
 from fluonerf_ns.spectra.lights import read_spectra_csv
 
 
-def where_metrics(predicted: np.ndarray, gt: np.ndarray, masks: Dict[str, np.ndarray], exposure: float = 1.0) -> Dict[str, float]:
-    """PSNR off the depth edges, and the squared 8-bit error summed on and off them (per pixel)."""
-    pred_8, gt_8 = encode_8bit(predicted, exposure), encode_8bit(gt, exposure)
-    squared = np.sum((pred_8 - gt_8) ** 2, axis=-1)
-    metrics = {"sse_per_pixel": float(np.mean(squared))}
-    edges = masks.get("edges")
-    if edges is not None:
-        metrics["psnr_nonedges"] = _psnr(pred_8, gt_8, ~edges)
-        metrics["sse_edges_per_pixel"] = float(np.sum(squared[edges]) / squared.size)
-        metrics["edge_pixel_fraction"] = float(np.mean(edges))
-    return metrics
-
-
-def frame_metrics(predicted: np.ndarray, gt: np.ndarray, masks: Dict[str, np.ndarray], exposure: float = 1.0) -> Dict[str, float]:
-    metrics = image_metrics(predicted, gt, masks, exposure=exposure)
-    metrics.update(where_metrics(predicted, gt, masks, exposure))
-    return metrics
-
-
-@torch.no_grad()
 def evaluate_run(pipeline, data_dir: Path, keep_views: Sequence[str] = (), extra_fits: Sequence[str] = ("spectral",)) -> Dict:
-    """Metrics of every test frame (primaries rendered once per view, composed per light).
-
-    Test lights are composed with the coefficients the dataparser gave them (the data set's
-    ``light_fit``, response-aware by default) and, for each metric in ``extra_fits``, also with
-    that fit of the light's spectrum onto the model's primaries (``summary_<metric>``), e.g. the
-    paper's point-wise spectral least squares. Models without primary spectra (W-NeRF) get none.
-
-    Returns ``{"per_frame": [...], "summary": {light: metrics}, "summary_<metric>": ...,
-    "predictions": {(view, light): image}}`` with predictions kept only for ``keep_views``.
+    """``fluonerf_ns.eval.evaluate.evaluate_pipeline`` (what ``ns-eval`` writes per light), plus, for each
+    metric in ``extra_fits``, the test lights' spectra fitted with that metric onto the model's
+    primaries (``summary_<metric>``), e.g. the paper's point-wise spectral least squares. Test lights
+    are otherwise composed with the coefficients the dataparser gave them (the data set's
+    ``light_fit``, response-aware by default). Models without primary spectra (W-NeRF) get no extra fit.
     """
-    data_dir = Path(data_dir)
-    model = pipeline.model
-    was_training = model.training
-    model.eval()
-    dataset = pipeline.datamanager.eval_dataset
-    frames = {str((data_dir / f.file_path).resolve()): f for f in test_frames(data_dir)}
-    cameras = dataset.cameras
-    coeffs_all = cameras.metadata[COEFFS_KEY]
-    stacks: Dict[str, torch.Tensor] = {}
-    rows: List[Dict] = []
-    predictions: Dict[Tuple[str, str], np.ndarray] = {}
-    exposure = float(getattr(model.config, "display_exposure", 1.0))
-    alternative = _alternative_coefficients(model, data_dir, extra_fits)
-    alternative_rows: Dict[str, List[Dict]] = {m: [] for m in alternative}
-    for index in range(len(dataset)):
-        frame = frames.get(str(Path(dataset.image_filenames[index]).resolve()))
-        if frame is None:
-            continue
-        if frame.view_id not in stacks:
-            stacks[frame.view_id] = model.render_primary_images(cameras[index : index + 1])
-        predicted = compose(stacks[frame.view_id].permute(1, 2, 0, 3), coeffs_all[index]).cpu().numpy().astype(np.float64)
-        gt, masks = load_ground_truth(frame), load_masks(frame)
-        metrics = frame_metrics(predicted, gt, masks, exposure)
-        rows.append({"file_path": frame.file_path, "light": frame.light_name, "view": frame.view_id, "metrics": metrics})
-        for metric, coeffs_by_light in alternative.items():
-            if frame.light_name not in coeffs_by_light:
-                continue
-            coeffs = torch.as_tensor(coeffs_by_light[frame.light_name], dtype=torch.float32)
-            relit = compose(stacks[frame.view_id].permute(1, 2, 0, 3), coeffs).cpu().numpy().astype(np.float64)
-            alternative_rows[metric].append(
-                {"file_path": frame.file_path, "light": frame.light_name, "view": frame.view_id, "metrics": frame_metrics(relit, gt, masks, exposure)}
-            )
-        if frame.view_id in keep_views:
-            predictions[(frame.view_id, frame.light_name)] = predicted.astype(np.float32)
-    if was_training:
-        model.train()
-    if not rows:
-        raise ValueError(f"{data_dir}: no test frame of transforms.json matched the pipeline's test split")
-    result = {"per_frame": rows, "summary": aggregate(rows), "predictions": predictions}
-    for metric, metric_rows in alternative_rows.items():
-        if metric_rows:
-            result[f"summary_{metric}"] = aggregate(metric_rows)
-    return result
+    alternative = _alternative_coefficients(pipeline.model, Path(data_dir), extra_fits)
+    return evaluate_pipeline(pipeline, data_dir, progress=False, keep_views=keep_views, alternative_coeffs=alternative)
 
 
 def _alternative_coefficients(model, data_dir: Path, metrics: Sequence[str]) -> Dict[str, Dict[str, np.ndarray]]:

@@ -3,14 +3,21 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Callable, Dict, List
+from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
 from rich.progress import track
 
 from fluonerf_ns.dataparsers.fluonerf_dataparser import COEFFS_KEY
-from fluonerf_ns.eval.relighting_metrics import aggregate, image_metrics, load_ground_truth, load_masks, test_frames
+from fluonerf_ns.eval.relighting_metrics import (
+    aggregate,
+    frame_metrics,
+    image_metrics,
+    load_ground_truth,
+    load_masks,
+    test_frames,
+)
 from fluonerf_ns.models.superposition import compose
 
 
@@ -19,36 +26,67 @@ def _frames_by_file(data_dir: Path):
 
 
 @torch.no_grad()
-def evaluate_pipeline(pipeline, data_dir: Path, progress: bool = True) -> Dict:
-    """Render every test frame (primaries once per view, composed per light) and score it.
+def evaluate_pipeline(
+    pipeline,
+    data_dir: Path,
+    progress: bool = True,
+    keep_views: Sequence[str] = (),
+    alternative_coeffs: Optional[Dict[str, Dict[str, np.ndarray]]] = None,
+) -> Dict:
+    """Render every test frame (primaries once per view, composed per light) and score it
+    (``frame_metrics``: masked per-light metrics and where the error sits).
 
-    The pipeline must be set up with ``test_mode='test'`` so its eval dataset is the test split.
-    Returns ``{"per_frame": [...], "summary": {light: metrics}}``.
+    The pipeline's eval dataset must be the data set's test split (``test_mode='test'``). Test lights
+    are composed with the coefficients the dataparser gave them; ``alternative_coeffs``
+    ``{name: {light: coefficients}}`` adds, per name, the same frames composed with other coefficients
+    (``summary_<name>``). Returns ``{"per_frame": [...], "summary": {light: metrics}, "summary_<name>":
+    ..., "predictions": {(view, light): image}}`` with predictions kept only for ``keep_views``.
     """
-    model = pipeline.model.eval()
+    data_dir = Path(data_dir)
+    model = pipeline.model
+    was_training = model.training
+    model.eval()
     dataset = pipeline.datamanager.eval_dataset
-    frames = _frames_by_file(Path(data_dir))
+    frames = _frames_by_file(data_dir)
     cameras = dataset.cameras
     coeffs_all = cameras.metadata[COEFFS_KEY]
-    primaries_cache: Dict[str, torch.Tensor] = {}
+    exposure = float(getattr(model.config, "display_exposure", 1.0))
+    alternative = alternative_coeffs or {}
+    stacks: Dict[str, torch.Tensor] = {}
     rows: List[Dict] = []
+    alternative_rows: Dict[str, List[Dict]] = {name: [] for name in alternative}
+    predictions: Dict[Tuple[str, str], np.ndarray] = {}
+
+    def score(frame, stack: torch.Tensor, coeffs: torch.Tensor, gt, masks) -> Tuple[np.ndarray, Dict]:
+        predicted = compose(stack.permute(1, 2, 0, 3), coeffs).cpu().numpy().astype(np.float64)
+        metrics = frame_metrics(predicted, gt, masks, exposure)
+        return predicted, {"file_path": frame.file_path, "light": frame.light_name, "view": frame.view_id, "metrics": metrics}
+
     indices = range(len(dataset))
     for index in track(indices, description="evaluating test views") if progress else indices:
-        path = str(Path(dataset.image_filenames[index]).resolve())
-        frame = frames.get(path)
+        frame = frames.get(str(Path(dataset.image_filenames[index]).resolve()))
         if frame is None:
             continue
-        if frame.view_id not in primaries_cache:
-            camera = cameras[index : index + 1]
-            primaries_cache[frame.view_id] = model.render_primary_images(camera)  # [C, H, W, 3]
-        stack = primaries_cache[frame.view_id]
-        predicted = compose(stack.permute(1, 2, 0, 3), coeffs_all[index]).cpu().numpy()
-        gt = load_ground_truth(frame)
-        metrics = image_metrics(predicted, gt, load_masks(frame), exposure=model.config.display_exposure)
-        rows.append({"file_path": frame.file_path, "light": frame.light_name, "view": frame.view_id, "metrics": metrics})
+        if frame.view_id not in stacks:
+            stacks[frame.view_id] = model.render_primary_images(cameras[index : index + 1])  # [C, H, W, 3]
+        gt, masks = load_ground_truth(frame), load_masks(frame)
+        predicted, row = score(frame, stacks[frame.view_id], coeffs_all[index], gt, masks)
+        rows.append(row)
+        for name, coeffs_by_light in alternative.items():
+            if frame.light_name in coeffs_by_light:
+                coeffs = torch.as_tensor(coeffs_by_light[frame.light_name], dtype=torch.float32)
+                alternative_rows[name].append(score(frame, stacks[frame.view_id], coeffs, gt, masks)[1])
+        if frame.view_id in keep_views:
+            predictions[(frame.view_id, frame.light_name)] = predicted.astype(np.float32)
+    if was_training:
+        model.train()
     if not rows:
         raise ValueError(f"{data_dir}: no test frame of transforms.json matched the pipeline's test split")
-    return {"per_frame": rows, "summary": aggregate(rows)}
+    result = {"per_frame": rows, "summary": aggregate(rows), "predictions": predictions}
+    for name, name_rows in alternative_rows.items():
+        if name_rows:
+            result[f"summary_{name}"] = aggregate(name_rows)
+    return result
 
 
 def reference_rows(data_dir: Path, predict: Callable, metrics: Callable = image_metrics, primaries_key: str = "primaries") -> Dict:

@@ -9,6 +9,9 @@ Metrics, each per test frame then averaged per light and overall:
   of the 8-bit images, over pixels bright enough to have a colour;
 - ``*_fluorescent`` / ``*_edges``: PSNR (sRGB) and ΔE restricted to the generator's fluorescent and
   depth-edge masks, where a data set provides them.
+
+``frame_metrics`` adds where the error sits (``where_metrics``: squared 8-bit error per pixel, on and
+off the depth edges).
 """
 
 from __future__ import annotations
@@ -93,6 +96,25 @@ def image_metrics(
         mask = np.asarray(mask, bool)
         metrics[f"psnr_{name}"] = _psnr(pred_8, gt_8, mask)
         metrics[f"delta_e2000_{name}"] = float(np.mean(delta_e[mask])) if mask.any() else float("nan")
+    return metrics
+
+
+def where_metrics(predicted: np.ndarray, gt: np.ndarray, masks: Dict[str, np.ndarray], exposure: float = 1.0) -> Dict[str, float]:
+    """PSNR off the depth edges, and the squared 8-bit error summed on and off them (per pixel)."""
+    pred_8, gt_8 = encode_8bit(predicted, exposure), encode_8bit(gt, exposure)
+    squared = np.sum((pred_8 - gt_8) ** 2, axis=-1)
+    metrics = {"sse_per_pixel": float(np.mean(squared))}
+    edges = masks.get("edges")
+    if edges is not None:
+        metrics["psnr_nonedges"] = _psnr(pred_8, gt_8, ~edges)
+        metrics["sse_edges_per_pixel"] = float(np.sum(squared[edges]) / squared.size)
+        metrics["edge_pixel_fraction"] = float(np.mean(edges))
+    return metrics
+
+
+def frame_metrics(predicted: np.ndarray, gt: np.ndarray, masks: Dict[str, np.ndarray], exposure: float = 1.0) -> Dict[str, float]:
+    metrics = image_metrics(predicted, gt, masks, exposure=exposure)
+    metrics.update(where_metrics(predicted, gt, masks, exposure))
     return metrics
 
 

@@ -4,8 +4,8 @@ model and the dataparser swapped, so that a comparison isolates the method:
 - ``fluonerf-wnerf`` / ``-cpu`` / ``-vanilla``: W-NeRF (white-light frames, white balance);
 - ``fluonerf-rgbnerf`` / ``-cpu`` / ``-vanilla``: RGB-NeRF (one independent field per primary).
 
-Their pipeline is nerfstudio's VanillaPipeline plus per-light metrics in ``ns-eval``'s JSON
-(``PerLightPipelineConfig``).
+Their pipeline is the fluonerf methods' own (``fluonerf_ns.eval.pipeline.PerLightPipelineConfig``), so
+``ns-eval`` writes the same per-light metrics for every method.
 """
 
 from __future__ import annotations
@@ -16,7 +16,6 @@ import dataclasses
 from nerfstudio.engine.trainer import TrainerConfig
 from nerfstudio.plugins.types import MethodSpecification
 
-from fluonerf_ns.baselines.pipeline import PerLightPipelineConfig
 from fluonerf_ns.baselines.data import RGBNeRFDataParserConfig, WNeRFDataParserConfig
 from fluonerf_ns.baselines.rgbnerf import RGBNeRFModelConfig, RGBNeRFVanillaModelConfig
 from fluonerf_ns.baselines.wnerf import WNeRFModelConfig, WNeRFVanillaModelConfig
@@ -33,7 +32,6 @@ def derive(base: TrainerConfig, method_name: str, model_class, dataparser_class)
     """A copy of a fluonerf TrainerConfig with another model and dataparser (all options kept)."""
     config = copy.deepcopy(base)
     config.method_name = method_name
-    config.pipeline = _as(PerLightPipelineConfig, base.pipeline)
     config.pipeline.model = _as(model_class, base.pipeline.model)
     config.pipeline.datamanager.dataparser = _as(dataparser_class, base.pipeline.datamanager.dataparser)
     return config

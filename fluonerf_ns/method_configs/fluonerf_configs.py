@@ -1,5 +1,6 @@
 """Method registrations: ``fluonerf`` (fast, nerfacto backbone), ``fluonerf-cpu`` (sized for 2 CPU
-cores) and ``fluonerf-vanilla`` (the paper's network)."""
+cores) and ``fluonerf-vanilla`` (the paper's network). Their pipeline is nerfstudio's VanillaPipeline
+plus per-light metrics in ``ns-eval``'s JSON (``fluonerf_ns.eval.pipeline``), as the baselines'."""
 
 from __future__ import annotations
 
@@ -9,11 +10,11 @@ from nerfstudio.data.datamanagers.base_datamanager import VanillaDataManager, Va
 from nerfstudio.engine.optimizers import AdamOptimizerConfig
 from nerfstudio.engine.schedulers import ExponentialDecaySchedulerConfig
 from nerfstudio.engine.trainer import TrainerConfig
-from nerfstudio.pipelines.base_pipeline import VanillaPipelineConfig
 from nerfstudio.plugins.types import MethodSpecification
 
 from fluonerf_ns.data.fluonerf_dataset import FluoNeRFDataset
 from fluonerf_ns.dataparsers.fluonerf_dataparser import FluoNeRFDataParserConfig
+from fluonerf_ns.eval.pipeline import PerLightPipelineConfig
 from fluonerf_ns.models.fluonerf import FluoNeRFModelConfig
 from fluonerf_ns.models.fluonerf_vanilla import FluoNeRFVanillaModelConfig
 
@@ -40,7 +41,7 @@ fluonerf_config = TrainerConfig(
     steps_per_save=2000,
     max_num_iterations=30000,
     mixed_precision=True,
-    pipeline=VanillaPipelineConfig(
+    pipeline=PerLightPipelineConfig(
         datamanager=_datamanager(4096),
         model=FluoNeRFModelConfig(
             eval_num_rays_per_chunk=1 << 15,
@@ -68,7 +69,7 @@ fluonerf_cpu_config = TrainerConfig(
     steps_per_save=1000,
     max_num_iterations=2000,
     mixed_precision=False,
-    pipeline=VanillaPipelineConfig(
+    pipeline=PerLightPipelineConfig(
         datamanager=_datamanager(1024),
         model=FluoNeRFModelConfig(
             eval_num_rays_per_chunk=1 << 13,
@@ -103,7 +104,7 @@ fluonerf_vanilla_config = TrainerConfig(
     steps_per_save=5000,
     max_num_iterations=80000,  # the paper's 80k iterations
     mixed_precision=False,
-    pipeline=VanillaPipelineConfig(
+    pipeline=PerLightPipelineConfig(
         datamanager=_datamanager(2048),  # the paper's batch of 2048 rays
         model=FluoNeRFVanillaModelConfig(eval_num_rays_per_chunk=1 << 12),
     ),

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import re
 from pathlib import Path
 from typing import Dict, Iterator, List, Optional, Tuple
 
@@ -15,17 +14,11 @@ from nerfstudio.utils import colormaps
 
 from fluonerf_ns.data.image_io import linear_to_srgb
 from fluonerf_ns.dataparsers.fluonerf_dataparser import COEFFS_KEY
+from fluonerf_ns.lights.keys import PRIMARY_STACK, output_name
 from fluonerf_ns.models.superposition import compose
-from fluonerf_ns.utils import checkpoint_compat
 from fluonerf_ns.utils.ffmpeg import ensure_ffmpeg_on_path
-
-PRIMARY_STACK = "primary_linear"
-
-
-def output_name(prefix: str, name: str) -> str:
-    """An output name safe for files and the viewer's dropdown."""
-    return f"{prefix}_{re.sub(r'[^A-Za-z0-9_.-]+', '_', name)}"
-
+from fluonerf_ns.utils import checkpoint_compat
+from fluonerf_ns.viewer.panel import RelightingPanel
 
 def lpips_weights_present() -> bool:
     """torchmetrics' LPIPS needs torchvision's AlexNet weights; we never download them."""
@@ -67,8 +60,6 @@ class LightingMixin:
             from torchmetrics.image.lpip import LearnedPerceptualImagePatchSimilarity
 
             self.lpips = LearnedPerceptualImagePatchSimilarity(normalize=True)
-        from fluonerf_ns.viewer.panel import RelightingPanel
-
         # nerfstudio's viewer finds this ViewerControl on the model and sets up the relighting panel
         self.relighting_panel = RelightingPanel()
 

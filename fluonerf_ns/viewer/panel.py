@@ -33,6 +33,7 @@ import torch
 from nerfstudio.viewer.viewer_elements import ViewerControl
 
 from fluonerf_ns.dataparsers.fluonerf_dataparser import COEFFS_KEY
+from fluonerf_ns.lights.keys import PRIMARY_STACK, output_name
 from fluonerf_ns.spectra.grid import WAVELENGTHS_NM
 from fluonerf_ns.viewer.relight import (
     INTENSITY_RANGE,
@@ -138,8 +139,6 @@ class RelightingPanel(ViewerControl):
 
     def attach(self, model, test_lights: Optional[Dict[str, List[float]]] = None) -> None:
         """Read the model's primaries and lights (without a GUI: tests and the benchmark)."""
-        from fluonerf_ns.models.lighting import PRIMARY_STACK, output_name
-
         spectra = None if model.primary_spectra is None else np.asarray(model.primary_spectra, np.float64)
         relight = {name: model.relight_coeffs[i].tolist() for i, name in enumerate(model.relight_names)}
         test_lights = {k: v for k, v in (test_lights or {}).items() if k not in relight}
@@ -342,8 +341,6 @@ class RelightingPanel(ViewerControl):
 
     def primary_images(self, model, camera, obb_box=None) -> CachedView:
         """The view's primary images, from the cache or from one field evaluation."""
-        from fluonerf_ns.models.lighting import PRIMARY_STACK
-
         key = (camera_key(camera, obb_box), weights_version(model))
         entry = self.cache.get(key)
         if entry is not None:

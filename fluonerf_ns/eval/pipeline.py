@@ -1,5 +1,6 @@
-"""A VanillaPipeline whose average eval metrics (what ``ns-eval`` writes) also hold the per-light,
-masked metrics of ``fluonerf_ns.eval`` when the data set has test frames with ground truth."""
+"""The pipeline of every fluonerf method: nerfstudio's VanillaPipeline whose average eval metrics (what
+``ns-eval`` writes) also hold the per-light, masked metrics of ``fluonerf_ns.eval.evaluate`` when the
+data set has test frames with ground truth."""
 
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ class PerLightPipelineConfig(VanillaPipelineConfig):
 
     _target: Type = field(default_factory=lambda: PerLightPipeline)
     per_light_metrics: bool = True
-    """Add the per-light metrics (fluonerf_ns.eval.relighting_metrics) to the average eval metrics."""
+    """Add the per-light metrics (fluonerf_ns.eval.evaluate.evaluate_pipeline) to the average eval metrics."""
 
 
 class PerLightPipeline(VanillaPipeline):
@@ -33,10 +34,10 @@ class PerLightPipeline(VanillaPipeline):
         metrics = super().get_average_eval_image_metrics(step=step, output_path=output_path, get_std=get_std)
         if not self.config.per_light_metrics:
             return metrics
-        from fluonerf_ns.bench.evaluation import evaluate_run
+        from fluonerf_ns.eval.evaluate import evaluate_pipeline
 
         try:
-            summary = evaluate_run(self, self.data_dir())["summary"]
+            summary = evaluate_pipeline(self, self.data_dir(), progress=False)["summary"]
         except (ValueError, FileNotFoundError, KeyError) as error:
             warnings.warn(f"per-light metrics skipped: {error}")
             return metrics

@@ -1,0 +1,13 @@
+"""Names of the outputs a FluoNeRF model returns, shared by the models, the viewer and the renders."""
+
+from __future__ import annotations
+
+import re
+
+#: the C linear per-primary images, [..., C*3], returned inside ``LightingMixin.primary_stack()``
+PRIMARY_STACK = "primary_linear"
+
+
+def output_name(prefix: str, name: str) -> str:
+    """An output name safe for files and the viewer's dropdown."""
+    return f"{prefix}_{re.sub(r'[^A-Za-z0-9_.-]+', '_', name)}"
