@@ -54,7 +54,7 @@ def _accepted_by_dataparser(out: Path):
 
 @pytest.fixture(scope="module")
 def display_capture(tmp_path_factory):
-    from fluonerf_ns.process.synthetic import render_display_capture
+    from tests.helpers.synthetic_capture import render_display_capture
 
     root = tmp_path_factory.mktemp("display")
     capture = render_display_capture(root / "capture", resolution=256, num_views=12, samples_per_side=1)
@@ -173,7 +173,7 @@ def test_saturated_patch_frame_is_excluded_with_a_message(tmp_path, capsys):
 
 @pytest.fixture(scope="module")
 def lightstage_capture(tmp_path_factory):
-    from fluonerf_ns.process.synthetic import render_lightstage_capture
+    from tests.helpers.synthetic_capture import render_lightstage_capture
 
     return render_lightstage_capture(tmp_path_factory.mktemp("lightstage") / "capture", resolution=48, num_views=6, num_target_frames=2)
 

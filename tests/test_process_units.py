@@ -279,7 +279,7 @@ def test_sync_file_with_unknown_led_or_repeats_fails(tmp_path):
 
 
 def test_spectrometer_csv_is_resampled_onto_the_grid(tmp_path):
-    from fluonerf_ns.process.synthetic import spectrometer_csv
+    from tests.helpers.synthetic_capture import spectrometer_csv
 
     spectra = np.stack([single_led(405.0), single_led(590.0)])
     path = tmp_path / "leds.csv"

@@ -237,7 +237,7 @@ class FakeViewer:
     def __init__(self, pipeline):
         import viser
 
-        from fluonerf_ns.viewer.browser import free_port
+        from tests.helpers.browser import free_port
 
         self.pipeline = pipeline
         self.viser_server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)

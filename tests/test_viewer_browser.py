@@ -9,7 +9,7 @@ the relit screenshots (mean colours of regions away from the GUI panel). Screens
 ``test-artifacts/viewer/``.
 
 Needs Debian's ``chromium`` and ``chromium-driver`` and the ``selenium`` package (skipped without
-them unless ``FLUONERF_REQUIRE_BROWSER=1``); see ``fluonerf_ns/viewer/browser.py``.
+them unless ``FLUONERF_REQUIRE_BROWSER=1``); see ``tests/helpers/browser.py``.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ import pytest
 from fluonerf_ns.data.image_io import linear_to_srgb, srgb_to_linear, write_linear_png16
 from fluonerf_ns.spectra.camera import camera_response, camera_sensitivities
 from fluonerf_ns.spectra.lights import display_light
-from fluonerf_ns.viewer.browser import Page, browser_missing, headless_chromium, patched_viser_icons, running_viewer, warm_up
+from tests.helpers.browser import Page, browser_missing, headless_chromium, patched_viser_icons, running_viewer, warm_up
 from fluonerf_ns.viewer.panel import LABEL_PEAK, weight_label
 from fluonerf_ns.viewer.relight import LED_PEAK_RANGE_NM
 from tests.tiny_dataset import write_tiny_dataset

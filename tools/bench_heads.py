@@ -1,6 +1,6 @@
 """Benchmark: time per training iteration with and without skipping zero-coefficient heads.
 
-    fluonerf-bench-heads --data data/lightstage_pumpkin --iterations 30
+    python -m tools.bench_heads --data data/lightstage_pumpkin --iterations 30
 
 With one primary per frame (the paper's light-stage protocol) every ray needs one head of C;
 skipping evaluates only that one. Prints seconds per iteration for both settings.

@@ -7,8 +7,8 @@ A light-stage capture: frames under random subsets of LEDs at random intensities
 spectrometer-like CSVs of the LEDs and of target lights (irregular, fine wavelength sampling), and
 the true poses as a nerfstudio transforms.json (for ``--poses``).
 
-    python -m fluonerf_ns.process.synthetic display --out /tmp/capture --num-views 12
-    python -m fluonerf_ns.process.synthetic references --data data/fluonerf-synth/cube-and-ball-display --out /tmp/refs
+    python -m tests.helpers.synthetic_capture display --out /tmp/capture --num-views 12
+    python -m tests.helpers.synthetic_capture references --data data/fluonerf-synth/cube-and-ball-display --out /tmp/refs
 """
 
 from __future__ import annotations

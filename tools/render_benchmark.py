@@ -1,6 +1,6 @@
 """Time per frame of relit rendering: one light, N lights from one field evaluation, and N evaluations.
 
-    python -m fluonerf_ns.render.benchmark --load-config outputs/.../config.yml --frames 8 --num-lights 5
+    python -m tools.render_benchmark --load-config outputs/.../config.yml --frames 8 --num-lights 5
 
 Renders the same spiral (around the first eval camera, the ns-render spiral) three ways and
 prints milliseconds per frame: fluonerf-render with one light; fluonerf-render with N lights at

@@ -1,6 +1,6 @@
 """End-to-end check of ``fluonerf-process`` on a generated scene (run once, not a CI test).
 
-    python -m fluonerf_ns.process.experiment --work /tmp/process-experiment --iterations 1500
+    python -m tools.process_experiment --work /tmp/process-experiment --iterations 1500
 
 1. ``fluonerf-synth`` renders a display data set at 256 × 256 (exact poses and lights);
 2. reference images under C, M, Y (and W) from a fixed viewpoint, and a patch box on the floor;
@@ -71,7 +71,7 @@ def main() -> None:
 
     references = work / "references"
     if not (references / "references.json").is_file():
-        from fluonerf_ns.process.synthetic import render_references
+        from tests.helpers.synthetic_capture import render_references
 
         render_references(synth, references)
     info = json.loads((references / "references.json").read_text())

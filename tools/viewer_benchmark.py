@@ -1,6 +1,6 @@
 """Time a light change in the viewer against a full re-render, at the viewer's resolution.
 
-    python -m fluonerf_ns.viewer.benchmark --load-config outputs/<run>/config.yml [--max-res 512]
+    python -m tools.viewer_benchmark --load-config outputs/<run>/config.yml [--max-res 512]
 
 What is timed is what the relighting panel does for one viewer frame:
 

@@ -1,11 +1,11 @@
 """Screenshots of the viewer with the relighting panel, in headless Chromium (for the docs).
 
-    python -m fluonerf_ns.viewer.screenshot --load-config outputs/<run>/config.yml \\
+    python -m tools.viewer_screenshot --load-config outputs/<run>/config.yml \\
         --output docs/images/viewer_relighting.png --led 450 [--view fluorescence:docs/images/viewer_fluorescence.png]
 
 The view is set to a training camera's pose, the light and the output are set through the
 panel's and nerfstudio's handles (server side), and the page is captured once a frame at the
-requested resolution has arrived. Needs what ``fluonerf_ns.viewer.browser`` needs.
+requested resolution has arrived. Needs what ``tests.helpers.browser`` needs.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from fluonerf_ns.viewer.browser import Page, browser_missing, headless_chromium, patched_viser_icons, running_viewer, warm_up
+from tests.helpers.browser import Page, browser_missing, headless_chromium, patched_viser_icons, running_viewer, warm_up
 
 
 def set_view_to_training_camera(viewer, index: int, fov_scale: float = 1.0) -> None:

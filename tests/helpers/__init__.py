@@ -1,0 +1,1 @@
+"""What the tests share that is not a test: the headless-browser driver and photo-like synthetic captures."""
