@@ -153,3 +153,27 @@ def test_srgb_loss_compares_encoded_values_and_keeps_gradients_above_one(pipelin
         assert float(linear) == pytest.approx(float(torch.mean((predicted.detach() - pixel) ** 2)), rel=1e-6)
     finally:
         model.config.rgb_loss_space, model.config.display_exposure = previous
+
+
+@pytest.mark.parametrize(
+    "option, value, why",
+    [("predict_normals", True, "FluoNeRF predicts no normals"), ("use_appearance_embedding", True, "a per-image appearance code")],
+)
+def test_nerfacto_options_it_does_not_use_are_refused(tmp_path, option, value, why):
+    root = write_tiny_dataset(tmp_path / "scene")
+    with pytest.raises(ValueError, match=rf"FluoNeRFModelConfig\.{option}=True: FluoNeRF does not use this nerfacto option \({why}"):
+        make_pipeline(root, **{option: value})
+
+
+def test_both_model_configs_share_the_lighting_options():
+    import dataclasses
+
+    from fluonerf_ns.models.lighting import LightingModelConfig
+
+    shared = {f.name for f in dataclasses.fields(LightingModelConfig)}
+    assert shared == {"background_color", "skip_inactive_heads", "display_exposure", "rgb_loss_space", "relight_lights", "compute_lpips"}
+    for config in (fluonerf_cpu_config, fluonerf_vanilla_config):
+        assert isinstance(config.pipeline.model, LightingModelConfig)
+    # the paper's network keeps its own default background
+    assert (fluonerf_cpu_config.pipeline.model.background_color, fluonerf_vanilla_config.pipeline.model.background_color) == (
+        "last_sample", "black")

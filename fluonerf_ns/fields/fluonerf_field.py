@@ -8,18 +8,35 @@ import torch
 from torch import Tensor
 
 from nerfstudio.cameras.rays import RaySamples
+from nerfstudio.field_components.field_heads import FieldHeadNames
 from nerfstudio.fields.base_field import get_normalized_directions
 from nerfstudio.fields.nerfacto_field import NerfactoField
 
 from fluonerf_ns.fields.primary_heads import PrimaryHeads
 
 PRIMARY_RGB = "primary_rgb"
-DENSITY = "density"
+"""Field output: per-primary linear radiance [R, S, C, 3]."""
+DENSITY = FieldHeadNames.DENSITY
+"""Field output: the shared density [R, S, 1] (where nerfstudio's ``Field.forward`` puts it)."""
+ACTIVE_PRIMARIES = "active_primaries"
+"""``ray_samples.metadata`` entry: bool [R, C], head c runs only on rays where it is True."""
+
+
+def with_active_primaries(ray_samples: RaySamples, active: Optional[Tensor]) -> RaySamples:
+    """``ray_samples`` telling the field which heads each ray needs (None: all of them)."""
+    if active is not None:
+        ray_samples.metadata = {**(ray_samples.metadata or {}), ACTIVE_PRIMARIES: active}
+    return ray_samples
+
+
+def active_primaries(ray_samples: RaySamples) -> Optional[Tensor]:
+    return (ray_samples.metadata or {}).get(ACTIVE_PRIMARIES)
 
 
 class FluoNeRFField(NerfactoField):
     """One volume density (hash grid + small MLP, as nerfacto) and C view-dependent RGB heads.
 
+    nerfstudio's ``Field.forward`` runs ``get_density`` (nerfacto's) then ``get_outputs`` (the C heads).
     There is no per-image appearance embedding: it could absorb the light of each frame and
     break the superposition that ties frames under different lights together.
     """
@@ -42,7 +59,9 @@ class FluoNeRFField(NerfactoField):
             implementation=implementation,
             **kwargs,
         )
-        del self.mlp_head  # replaced by one head per primary
+        # nerfacto's constructor always builds its one RGB head; the C heads replace it, and keeping it
+        # would put unused weights into every checkpoint
+        del self.mlp_head
         self.primary_heads = PrimaryHeads(
             num_primaries,
             in_dim=self.direction_encoding.get_out_dim() + self.geo_feat_dim,
@@ -51,12 +70,12 @@ class FluoNeRFField(NerfactoField):
             implementation=implementation,
         )
 
-    def forward(  # type: ignore[override]
-        self, ray_samples: RaySamples, active_rays: Optional[Tensor] = None
+    def get_outputs(  # type: ignore[override]
+        self, ray_samples: RaySamples, density_embedding: Optional[Tensor] = None
     ) -> Dict[str, Tensor]:
-        """Density [R, S, 1] and per-primary radiance [R, S, C, 3] (see ``PrimaryHeads``)."""
-        density, density_embedding = self.get_density(ray_samples)
+        """Per-primary radiance [R, S, C, 3] (see ``PrimaryHeads``) of the density's features."""
+        assert density_embedding is not None
         directions = get_normalized_directions(ray_samples.frustums.directions)
         encoded = self.direction_encoding(directions.reshape(-1, 3)).view(*directions.shape[:-1], -1)
         features = torch.cat([encoded, density_embedding.view(*directions.shape[:-1], -1)], dim=-1)
-        return {DENSITY: density, PRIMARY_RGB: self.primary_heads(features, active_rays)}
+        return {PRIMARY_RGB: self.primary_heads(features, active_primaries(ray_samples))}

@@ -12,7 +12,7 @@ from nerfstudio.field_components.encodings import NeRFEncoding
 from nerfstudio.field_components.mlp import MLP
 from nerfstudio.fields.base_field import Field
 
-from fluonerf_ns.fields.fluonerf_field import DENSITY, PRIMARY_RGB
+from fluonerf_ns.fields.fluonerf_field import PRIMARY_RGB, active_primaries
 from fluonerf_ns.fields.primary_heads import PrimaryHeads
 
 
@@ -67,13 +67,11 @@ class FluoNeRFVanillaField(Field):
         density = nn.functional.relu(self.density_layer(trunk))
         return density, self.feature_layer(trunk)
 
-    def get_outputs(self, ray_samples: RaySamples, density_embedding: Optional[Tensor] = None):  # pragma: no cover
-        raise NotImplementedError("use forward(), which returns the per-primary radiance")
-
-    def forward(  # type: ignore[override]
-        self, ray_samples: RaySamples, active_rays: Optional[Tensor] = None
+    def get_outputs(  # type: ignore[override]
+        self, ray_samples: RaySamples, density_embedding: Optional[Tensor] = None
     ) -> Dict[str, Tensor]:
-        density, features = self.get_density(ray_samples)
+        """Per-primary radiance [R, S, C, 3] of the trunk's features (nerfstudio's ``Field.forward`` adds the density)."""
+        assert density_embedding is not None
         directions = self.direction_encoding(ray_samples.frustums.directions)
-        head_input = torch.cat([features, directions], dim=-1)
-        return {DENSITY: density, PRIMARY_RGB: self.primary_heads(head_input, active_rays)}
+        head_input = torch.cat([density_embedding, directions], dim=-1)
+        return {PRIMARY_RGB: self.primary_heads(head_input, active_primaries(ray_samples))}

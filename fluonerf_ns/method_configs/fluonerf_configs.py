@@ -35,82 +35,82 @@ def _adam(lr: float, lr_final: float, max_steps: int) -> dict:
     }
 
 
-fluonerf_config = TrainerConfig(
-    method_name="fluonerf",
-    steps_per_eval_batch=500,
-    steps_per_save=2000,
-    max_num_iterations=30000,
-    mixed_precision=True,
-    pipeline=PerLightPipelineConfig(
-        datamanager=_datamanager(4096),
-        model=FluoNeRFModelConfig(
-            eval_num_rays_per_chunk=1 << 15,
-            average_init_density=0.01,
-            camera_optimizer=CameraOptimizerConfig(mode="SO3xR3"),
-            implementation="tcnn",  # falls back to torch, with nerfstudio's warning, without tiny-cuda-nn
-        ),
+def _trainer(method_name: str, model, rays_per_batch: int, optimizers: dict, **schedule) -> TrainerConfig:
+    """A fluonerf method: the fluonerf data, the per-light pipeline, the viewer at the model's eval chunk."""
+    return TrainerConfig(
+        method_name=method_name,
+        pipeline=PerLightPipelineConfig(datamanager=_datamanager(rays_per_batch), model=model),
+        optimizers=optimizers,
+        viewer=ViewerConfig(num_rays_per_chunk=model.eval_num_rays_per_chunk),
+        vis="viewer",
+        **schedule,
+    )
+
+
+fluonerf_config = _trainer(
+    "fluonerf",
+    FluoNeRFModelConfig(
+        eval_num_rays_per_chunk=1 << 15,
+        average_init_density=0.01,
+        camera_optimizer=CameraOptimizerConfig(mode="SO3xR3"),
+        implementation="tcnn",  # falls back to torch, with nerfstudio's warning, without tiny-cuda-nn
     ),
+    rays_per_batch=4096,
     optimizers={
         "proposal_networks": _adam(1e-2, 1e-4, 200000),
         "fields": _adam(1e-2, 1e-4, 200000),
         "camera_opt": _adam(1e-3, 1e-4, 5000),
     },
-    viewer=ViewerConfig(num_rays_per_chunk=1 << 15),
-    vis="viewer",
+    steps_per_eval_batch=500,
+    steps_per_save=2000,
+    max_num_iterations=30000,
+    mixed_precision=True,
 )
 
 # Sized for 2 CPU cores and small (64-256 px) scenes: 8 hash levels, a 2^15 table, 32-wide MLPs,
 # fewer samples. Exact synthetic poses need no camera optimisation.
-fluonerf_cpu_config = TrainerConfig(
-    method_name="fluonerf-cpu",
+fluonerf_cpu_config = _trainer(
+    "fluonerf-cpu",
+    FluoNeRFModelConfig(
+        eval_num_rays_per_chunk=1 << 13,
+        average_init_density=0.01,
+        num_levels=8,
+        max_res=512,
+        log2_hashmap_size=15,
+        hidden_dim=32,
+        hidden_dim_color=32,
+        num_proposal_samples_per_ray=(48, 24),
+        num_nerf_samples_per_ray=24,
+        proposal_net_args_list=[
+            {"hidden_dim": 16, "log2_hashmap_size": 15, "num_levels": 5, "max_res": 128, "use_linear": False},
+            {"hidden_dim": 16, "log2_hashmap_size": 15, "num_levels": 5, "max_res": 256, "use_linear": False},
+        ],
+        camera_optimizer=CameraOptimizerConfig(mode="off"),
+    ),
+    rays_per_batch=1024,
+    optimizers={
+        "proposal_networks": _adam(1e-2, 1e-3, 2000),
+        "fields": _adam(1e-2, 1e-3, 2000),
+        "camera_opt": _adam(1e-3, 1e-4, 2000),
+    },
     steps_per_eval_batch=250,
     steps_per_eval_image=1000,
     steps_per_eval_all_images=1000000,
     steps_per_save=1000,
     max_num_iterations=2000,
     mixed_precision=False,
-    pipeline=PerLightPipelineConfig(
-        datamanager=_datamanager(1024),
-        model=FluoNeRFModelConfig(
-            eval_num_rays_per_chunk=1 << 13,
-            average_init_density=0.01,
-            num_levels=8,
-            max_res=512,
-            log2_hashmap_size=15,
-            hidden_dim=32,
-            hidden_dim_color=32,
-            num_proposal_samples_per_ray=(48, 24),
-            num_nerf_samples_per_ray=24,
-            proposal_net_args_list=[
-                {"hidden_dim": 16, "log2_hashmap_size": 15, "num_levels": 5, "max_res": 128, "use_linear": False},
-                {"hidden_dim": 16, "log2_hashmap_size": 15, "num_levels": 5, "max_res": 256, "use_linear": False},
-            ],
-            camera_optimizer=CameraOptimizerConfig(mode="off"),
-        ),
-    ),
-    optimizers={
-        "proposal_networks": _adam(1e-2, 1e-3, 2000),
-        "fields": _adam(1e-2, 1e-3, 2000),
-        "camera_opt": _adam(1e-3, 1e-4, 2000),
-    },
-    viewer=ViewerConfig(num_rays_per_chunk=1 << 13),
-    vis="viewer",
 )
 
-fluonerf_vanilla_config = TrainerConfig(
-    method_name="fluonerf-vanilla",
+fluonerf_vanilla_config = _trainer(
+    "fluonerf-vanilla",
+    FluoNeRFVanillaModelConfig(eval_num_rays_per_chunk=1 << 12),
+    rays_per_batch=2048,  # the paper's batch of 2048 rays
+    optimizers={"fields": _adam(5e-4, 5e-5, 80000)},
     steps_per_eval_batch=500,
     steps_per_eval_image=5000,
     steps_per_save=5000,
     max_num_iterations=80000,  # the paper's 80k iterations
     mixed_precision=False,
-    pipeline=PerLightPipelineConfig(
-        datamanager=_datamanager(2048),  # the paper's batch of 2048 rays
-        model=FluoNeRFVanillaModelConfig(eval_num_rays_per_chunk=1 << 12),
-    ),
-    optimizers={"fields": _adam(5e-4, 5e-5, 80000)},
-    viewer=ViewerConfig(num_rays_per_chunk=1 << 12),
-    vis="viewer",
 )
 
 fluonerf_method = MethodSpecification(

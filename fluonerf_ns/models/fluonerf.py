@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Dict, Literal, Tuple, Type
+from typing import Dict, Type
 
 import numpy as np
 import torch
@@ -18,32 +18,32 @@ from nerfstudio.model_components.scene_colliders import NearFarCollider
 from nerfstudio.models.base_model import Model
 from nerfstudio.models.nerfacto import NerfactoModel, NerfactoModelConfig
 
-from fluonerf_ns.fields.fluonerf_field import DENSITY, PRIMARY_RGB, FluoNeRFField
-from fluonerf_ns.models.lighting import LightingMixin, active_rays_for
-from fluonerf_ns.models.superposition import BackgroundColor, render_primaries
+from fluonerf_ns.fields.fluonerf_field import DENSITY, PRIMARY_RGB, FluoNeRFField, with_active_primaries
+from fluonerf_ns.models.lighting import LightingMixin, LightingModelConfig, active_rays_for, refuse_unused_options
+from fluonerf_ns.models.superposition import render_primaries
+
+#: nerfacto options FluoNeRF's field and renderer do not use, and why
+UNUSED_NERFACTO_OPTIONS = {
+    "use_appearance_embedding": "a per-image appearance code could absorb each frame's light and break superposition",
+    "appearance_embed_dim": "there is no appearance embedding",
+    "use_average_appearance_embedding": "there is no appearance embedding",
+    "predict_normals": "FluoNeRF predicts no normals",
+    "orientation_loss_mult": "FluoNeRF predicts no normals",
+    "pred_normal_loss_mult": "FluoNeRF predicts no normals",
+    "use_gradient_scaling": "FluoNeRF's renderer does not scale gradients by distance",
+}
 
 
 @dataclass
-class FluoNeRFModelConfig(NerfactoModelConfig):
-    """nerfacto's options, plus the superposition of C primary lights."""
+class FluoNeRFModelConfig(LightingModelConfig, NerfactoModelConfig):
+    """nerfacto's options, plus the superposition of C primary lights (nerfacto options FluoNeRF does
+    not use are refused: ``UNUSED_NERFACTO_OPTIONS``)."""
 
     _target: Type = field(default_factory=lambda: FluoNeRFModel)
-    background_color: BackgroundColor = "last_sample"  # type: ignore[assignment]
-    """What fills transmittance left at the far end: 'last_sample' (linear, so superposition holds) or 'black'."""
     hidden_dim_color: int = 64
     """Width of each primary's RGB head."""
     num_layers_color: int = 2
     """Layers of each primary's RGB head."""
-    skip_inactive_heads: bool = True
-    """In training, evaluate head c only on rays whose coefficient a_c is non-zero."""
-    display_exposure: float = 1.0
-    """Linear gain before sRGB encoding of the displayed outputs (rgb, primary_*, rgb_*)."""
-    rgb_loss_space: Literal["linear", "srgb"] = "srgb"
-    """Where the training loss compares the composed prediction with the pixel: 'srgb' (after encoding, so dark pixels and dim frames, e.g. under one narrow LED, weigh as in the 8-bit metrics) or 'linear' camera values."""
-    relight_lights: Tuple[str, ...] = ()
-    """Named lights (e.g. D65, A, led:405, blackbody:3000) rendered as extra outputs rgb_<name>, beside the data set's relight_lights."""
-    compute_lpips: bool = True
-    """Compute LPIPS in evaluation when torchvision's AlexNet weights are already on disk (never downloads)."""
     use_appearance_embedding: bool = False
     """Off: a per-image appearance code could absorb each frame's light and break superposition."""
     implementation: str = "torch"  # type: ignore[assignment]
@@ -56,7 +56,10 @@ class FluoNeRFModel(LightingMixin, NerfactoModel):
     config: FluoNeRFModelConfig
 
     def populate_modules(self):
-        Model.populate_modules(self)  # not nerfacto's: it builds LPIPS, which downloads weights
+        # not nerfacto's populate_modules: it builds LPIPS, which downloads AlexNet's weights, and its
+        # own NerfactoField, with no hook to swap either
+        refuse_unused_options(self.config, FluoNeRFModelConfig, UNUSED_NERFACTO_OPTIONS)
+        Model.populate_modules(self)
         self.setup_lighting()
         scene_contraction = None if self.config.disable_scene_contraction else SceneContraction(order=float("inf"))
 
@@ -125,7 +128,7 @@ class FluoNeRFModel(LightingMixin, NerfactoModel):
         coeffs = self.ray_coeffs(ray_bundle)
         ray_samples, weights_list, ray_samples_list = self.proposal_sampler(ray_bundle, density_fns=self.density_fns)
         active = active_rays_for(coeffs, self.training and self.config.skip_inactive_heads)
-        field_outputs = self.field(ray_samples, active_rays=active)
+        field_outputs = self.field(with_active_primaries(ray_samples, active))
         weights = ray_samples.get_weights(field_outputs[DENSITY])
         weights_list.append(weights)
         ray_samples_list.append(ray_samples)

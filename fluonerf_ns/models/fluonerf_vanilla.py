@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Dict, List, Literal, Tuple, Type
+from typing import Dict, List, Tuple, Type
 
 import torch
 from torch.nn import Parameter
@@ -14,14 +14,14 @@ from nerfstudio.model_components.renderers import AccumulationRenderer, DepthRen
 from nerfstudio.model_components.scene_colliders import NearFarCollider
 from nerfstudio.models.base_model import Model, ModelConfig
 
-from fluonerf_ns.fields.fluonerf_field import DENSITY, PRIMARY_RGB
+from fluonerf_ns.fields.fluonerf_field import DENSITY, PRIMARY_RGB, with_active_primaries
 from fluonerf_ns.fields.fluonerf_vanilla_field import FluoNeRFVanillaField
-from fluonerf_ns.models.lighting import LightingMixin, active_rays_for
+from fluonerf_ns.models.lighting import LightingMixin, LightingModelConfig, active_rays_for
 from fluonerf_ns.models.superposition import BackgroundColor, render_primaries
 
 
 @dataclass
-class FluoNeRFVanillaModelConfig(ModelConfig):
+class FluoNeRFVanillaModelConfig(LightingModelConfig, ModelConfig):
     """The paper's network (8 × 256 ReLU layers, positional encoding, coarse + fine)."""
 
     _target: Type = field(default_factory=lambda: FluoNeRFVanillaModel)
@@ -41,16 +41,6 @@ class FluoNeRFVanillaModelConfig(ModelConfig):
     """Width of each primary's output branch."""
     background_color: BackgroundColor = "black"  # type: ignore[assignment]
     """What fills transmittance left at the far plane ('black' or 'last_sample')."""
-    skip_inactive_heads: bool = True
-    """In training, evaluate head c only on rays whose coefficient a_c is non-zero."""
-    display_exposure: float = 1.0
-    """Linear gain before sRGB encoding of displayed outputs."""
-    rgb_loss_space: Literal["linear", "srgb"] = "srgb"
-    """Where the training loss compares the composed prediction with the pixel: 'srgb' (after encoding, so dark pixels and dim frames, e.g. under one narrow LED, weigh as in the 8-bit metrics) or 'linear' camera values."""
-    relight_lights: Tuple[str, ...] = ()
-    """Named lights (e.g. D65, A, led:405, blackbody:3000) rendered as extra outputs rgb_<name>, beside the data set's relight_lights."""
-    compute_lpips: bool = True
-    """Compute LPIPS when torchvision's AlexNet weights are already on disk (never downloads)."""
     enable_collider: bool = False
     """The near/far planes above are used instead of nerfstudio's default collider."""
 
@@ -79,7 +69,7 @@ class FluoNeRFVanillaModel(LightingMixin, Model):
         return {"fields": list(self.field_coarse.parameters()) + list(self.field_fine.parameters())}
 
     def _render(self, field_module, ray_samples, coeffs, active) -> Tuple[Dict[str, torch.Tensor], torch.Tensor]:
-        field_outputs = field_module(ray_samples, active_rays=active)
+        field_outputs = field_module(with_active_primaries(ray_samples, active))
         weights = ray_samples.get_weights(field_outputs[DENSITY])
         primary_images = render_primaries(field_outputs[PRIMARY_RGB], weights, self.config.background_color)
         return self.lighting_outputs(primary_images, coeffs), weights

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Dict, Iterator, List, Optional, Tuple
+from typing import Dict, Iterator, List, Literal, Optional, Tuple
 
 import torch
 from torch import Tensor
@@ -15,7 +17,7 @@ from nerfstudio.utils import colormaps
 from fluonerf_ns.data.image_io import linear_to_srgb
 from fluonerf_ns.dataparsers.fluonerf_dataparser import COEFFS_KEY
 from fluonerf_ns.lights.keys import PRIMARY_STACK, output_name
-from fluonerf_ns.models.superposition import compose
+from fluonerf_ns.models.superposition import BackgroundColor, compose
 from fluonerf_ns.utils.ffmpeg import ensure_ffmpeg_on_path
 from fluonerf_ns.utils import checkpoint_compat
 from fluonerf_ns.viewer.panel import RelightingPanel
@@ -27,6 +29,36 @@ def lpips_weights_present() -> bool:
 
 def quantise_8bit(encoded: Tensor) -> Tensor:
     return torch.round(encoded.clamp(0, 1) * 255.0) / 255.0
+
+
+@dataclass
+class LightingModelConfig:
+    """The lighting options of every FluoNeRF model config (mixed in before nerfstudio's config)."""
+
+    background_color: BackgroundColor = "last_sample"  # type: ignore[assignment]
+    """What fills transmittance left at the far end: 'last_sample' (linear, so superposition holds) or 'black'."""
+    skip_inactive_heads: bool = True
+    """In training, evaluate head c only on rays whose coefficient a_c is non-zero."""
+    display_exposure: float = 1.0
+    """Linear gain before sRGB encoding of the displayed outputs (rgb, primary_*, rgb_*)."""
+    rgb_loss_space: Literal["linear", "srgb"] = "srgb"
+    """Where the training loss compares the composed prediction with the pixel: 'srgb' (after encoding, so dark pixels and dim frames, e.g. under one narrow LED, weigh as in the 8-bit metrics) or 'linear' camera values."""
+    relight_lights: Tuple[str, ...] = ()
+    """Named lights (e.g. D65, A, led:405, blackbody:3000) rendered as extra outputs rgb_<name>, beside the data set's relight_lights."""
+    compute_lpips: bool = True
+    """Compute LPIPS in evaluation when torchvision's AlexNet weights are already on disk (never downloads)."""
+
+
+def refuse_unused_options(config, config_class, unused: Dict[str, str]) -> None:
+    """Raise one clear error for an inherited option set away from its default that the model ignores."""
+    defaults = {f.name: f.default for f in dataclasses.fields(config_class)}
+    for name, why in unused.items():
+        value = getattr(config, name)
+        if value != defaults[name]:
+            raise ValueError(
+                f"{type(config).__name__}.{name}={value!r}: FluoNeRF does not use this nerfacto option ({why}); "
+                f"leave it at {defaults[name]!r}"
+            )
 
 
 class LightingMixin:
