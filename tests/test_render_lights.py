@@ -10,25 +10,17 @@ import pytest
 import torch
 
 from fluonerf_ns.utils.ffmpeg import ensure_ffmpeg_on_path, read_video
-from fluonerf_ns.render.lights import (
-    LightContext,
-    LightKey,
-    LightSpecError,
+from fluonerf_ns.render.light_interpolation import LightKey, interpolate, lights_at
+from fluonerf_ns.render.light_keyframes import (
     camera_path_frame_positions,
     camera_path_light_keys,
-    constant_track,
-    fit_coeffs,
-    interpolate,
     keyframe_positions,
-    lights_at,
-    make_track,
-    normalize,
-    parse_light,
     parse_sweep,
     sweep_positions,
-    unique_labels,
-    white_response,
 )
+from fluonerf_ns.render.light_power import normalize, white_response
+from fluonerf_ns.render.light_tracks import constant_track, make_track, unique_labels
+from fluonerf_ns.render.lights import LightContext, LightSpecError, fit_coeffs, parse_light
 from fluonerf_ns.render.trajectory import compose_frame, draw_label, output_paths, to_uint8
 from fluonerf_ns.spectra.fitting import fit_light
 from fluonerf_ns.spectra.lights import blackbody, display_light, named_light, single_led, write_spectra_csv

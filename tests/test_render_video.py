@@ -102,7 +102,8 @@ def read_png(path: Path) -> np.ndarray:
 
 
 def test_two_lights_equal_the_weighted_primaries(pipeline, tmp_path):
-    from fluonerf_ns.render.lights import LightContext, constant_track, parse_light
+    from fluonerf_ns.render.light_tracks import constant_track
+    from fluonerf_ns.render.lights import LightContext, parse_light
     from fluonerf_ns.render.trajectory import render_relit_trajectory
 
     model = pipeline.model
@@ -140,7 +141,8 @@ def test_two_lights_equal_the_weighted_primaries(pipeline, tmp_path):
 
 
 def test_side_by_side_and_labels(pipeline, tmp_path):
-    from fluonerf_ns.render.lights import LightContext, constant_track, parse_light
+    from fluonerf_ns.render.light_tracks import constant_track
+    from fluonerf_ns.render.lights import LightContext, parse_light
     from fluonerf_ns.render.trajectory import render_relit_trajectory
 
     context = LightContext.from_model(pipeline.model)

@@ -44,7 +44,8 @@ class Benchmark:
         from nerfstudio.utils.rich_utils import CONSOLE
 
         from fluonerf_ns.dataparsers.fluonerf_dataparser import COEFFS_KEY
-        from fluonerf_ns.render.lights import LightContext, constant_track, parse_light, unique_labels
+        from fluonerf_ns.render.light_tracks import constant_track, unique_labels
+        from fluonerf_ns.render.lights import LightContext, parse_light
         from fluonerf_ns.render.trajectory import render_relit_trajectory
 
         _, pipeline, _, _ = eval_setup(self.load_config, test_mode="test")

@@ -10,7 +10,7 @@ smaller than ``TIE_DB`` counts as a tie, which 'at least as good as' accepts.
 
 from __future__ import annotations
 
-from typing import Dict, List, Optional, Sequence
+from typing import Callable, Dict, List, Optional, Sequence
 
 import numpy as np
 
@@ -69,6 +69,25 @@ def _backbones(results: Dict) -> List[str]:
     return sorted({r["backbone"] for r in results["runs"].values()}, key=lambda b: order.get(b, 9))
 
 
+def _conclude(number: int, rows: List[Dict], criteria: Sequence[bool], describe: Callable[[Dict], str]) -> Dict:
+    """A finding from its rows: supported when every criterion holds, partly when some do; one summary per row."""
+    if not rows:
+        return {"finding": number, "verdict": "not tested", "rows": []}
+    verdict = "supported" if all(criteria) else "partly supported" if any(criteria) else "not supported"
+    return {"finding": number, "verdict": verdict, "summary": "; ".join(describe(r) for r in rows), "rows": rows}
+
+
+def _summary_1(r: Dict) -> str:
+    return (
+        f"{r['scene']} ({r['backbone']}): PSNR gain {_fmt(r['gap_all_db'])} dB overall, "
+        f"{_fmt(r['gap_short_db'])} dB under {'/'.join(r['short_lights'])} vs {_fmt(r['gap_long_db'])} dB under "
+        f"{'/'.join(r['long_lights'])}, {_fmt(r['gap_fluorescent_db'])} dB on fluorescent pixels "
+        f"(white balance of the exact white image: {r['wb_ceiling_short_db']:.1f} dB under the short-wavelength lights, "
+        f"{r['wb_ceiling_long_db']:.1f} dB under the others, {r['wb_ceiling_fluorescent_db']:.1f} dB on fluorescent pixels; "
+        f"lights where it is exact left out)"
+    )
+
+
 def finding_1(results: Dict) -> Dict:
     """Fluorescent scenes: fluonerf beats W-NeRF, most of all under blue, violet and green lights."""
     rows = []
@@ -98,21 +117,19 @@ def finding_1(results: Dict) -> Dict:
                     "long_lights": list(long),
                 }
             )
-    if not rows:
-        return {"finding": 1, "verdict": "not tested", "rows": []}
-    beats = all(r["gap_all_db"] > TIE_DB for r in rows)
-    shorter = all(r["gap_short_db"] > r["gap_long_db"] for r in rows)
-    verdict = "supported" if beats and shorter else "partly supported" if beats or shorter else "not supported"
-    summary = "; ".join(
-        f"{r['scene']} ({r['backbone']}): PSNR gain {_fmt(r['gap_all_db'])} dB overall, "
-        f"{_fmt(r['gap_short_db'])} dB under {'/'.join(r['short_lights'])} vs {_fmt(r['gap_long_db'])} dB under "
-        f"{'/'.join(r['long_lights'])}, {_fmt(r['gap_fluorescent_db'])} dB on fluorescent pixels "
-        f"(white balance of the exact white image: {r['wb_ceiling_short_db']:.1f} dB under the short-wavelength lights, "
-        f"{r['wb_ceiling_long_db']:.1f} dB under the others, {r['wb_ceiling_fluorescent_db']:.1f} dB on fluorescent pixels; "
-        f"lights where it is exact left out)"
-        for r in rows
+    criteria = (
+        all(r["gap_all_db"] > TIE_DB for r in rows),  # beats W-NeRF
+        all(r["gap_short_db"] > r["gap_long_db"] for r in rows),  # more under the short-wavelength lights
     )
-    return {"finding": 1, "verdict": verdict, "summary": summary, "rows": rows}
+    return _conclude(1, rows, criteria, _summary_1)
+
+
+def _summary_2(r: Dict) -> str:
+    return (
+        f"{r['scene']} ({r['backbone']}): PSNR gain {_fmt(r['gap_all_db'])} dB overall, {_fmt(r['gap_edges_db'])} dB at depth edges "
+        f"vs {_fmt(r['gap_nonedges_db'])} dB elsewhere; edges are {r['edge_pixel_fraction']:.0%} of pixels and hold "
+        f"{_share(r['excess_error_share_at_edges'])} of RGB-NeRF's extra squared error"
+    )
 
 
 def finding_2(results: Dict) -> Dict:
@@ -139,18 +156,11 @@ def finding_2(results: Dict) -> Dict:
                     "fluonerf_error_share_at_edges": a.get("sse_edges_per_pixel", float("nan")) / a.get("sse_per_pixel", float("nan")),
                 }
             )
-    if not rows:
-        return {"finding": 2, "verdict": "not tested", "rows": []}
-    beats = all(r["gap_all_db"] > TIE_DB for r in rows)
-    edges = all(r["gap_edges_db"] > r["gap_nonedges_db"] for r in rows)
-    verdict = "supported" if beats and edges else "partly supported" if beats or edges else "not supported"
-    summary = "; ".join(
-        f"{r['scene']} ({r['backbone']}): PSNR gain {_fmt(r['gap_all_db'])} dB overall, {_fmt(r['gap_edges_db'])} dB at depth edges "
-        f"vs {_fmt(r['gap_nonedges_db'])} dB elsewhere; edges are {r['edge_pixel_fraction']:.0%} of pixels and hold "
-        f"{_share(r['excess_error_share_at_edges'])} of RGB-NeRF's extra squared error"
-        for r in rows
+    criteria = (
+        all(r["gap_all_db"] > TIE_DB for r in rows),  # beats RGB-NeRF
+        all(r["gap_edges_db"] > r["gap_nonedges_db"] for r in rows),  # more at depth edges
     )
-    return {"finding": 2, "verdict": verdict, "summary": summary, "rows": rows}
+    return _conclude(2, rows, criteria, _summary_2)
 
 
 def _share(value: float) -> str:
@@ -163,6 +173,14 @@ def _correlation(x: Sequence[float], y: Sequence[float]) -> float:
     if keep.sum() < 3 or np.std(x[keep]) == 0 or np.std(y[keep]) == 0:
         return float("nan")
     return float(np.corrcoef(x[keep], y[keep])[0, 1])
+
+
+def _summary_3(r: Dict) -> str:
+    return (
+        f"{r['scene']} ({r['backbone']}, {r['fit']} fit), 12 LEDs vs {r['three_primaries_run']}: {_fmt(r['gap_broadband_db'])} dB under "
+        f"{'/'.join(BROADBAND)}, {_fmt(r['gap_all_db'])} dB overall; correlation of the per-light gap with the "
+        f"spectral-residual gap {_fmt(r['correlation_with_residual_gap'])}, with the oracle gap {_fmt(r['correlation_with_oracle_gap'])}"
+    )
 
 
 def finding_3(results: Dict) -> Dict:
@@ -209,19 +227,19 @@ def finding_3(results: Dict) -> Dict:
                             "correlation_with_oracle_gap": _correlation([gaps[l] for l in lights], [oracle_gap[l] for l in lights]),
                         }
                     )
-    if not rows:
-        return {"finding": 3, "verdict": "not tested", "rows": []}
     main = [r for r in rows if r["three_primaries_run"].startswith("fluonerf")] or rows
-    beats = all(r["gap_broadband_db"] > TIE_DB for r in main)
-    follows = all(np.isfinite(r["correlation_with_residual_gap"]) and r["correlation_with_residual_gap"] > 0.5 for r in main)
-    verdict = "supported" if beats and follows else "partly supported" if beats or follows else "not supported"
-    summary = "; ".join(
-        f"{r['scene']} ({r['backbone']}, {r['fit']} fit), 12 LEDs vs {r['three_primaries_run']}: {_fmt(r['gap_broadband_db'])} dB under "
-        f"{'/'.join(BROADBAND)}, {_fmt(r['gap_all_db'])} dB overall; correlation of the per-light gap with the "
-        f"spectral-residual gap {_fmt(r['correlation_with_residual_gap'])}, with the oracle gap {_fmt(r['correlation_with_oracle_gap'])}"
-        for r in rows
+    criteria = (
+        all(r["gap_broadband_db"] > TIE_DB for r in main),  # 12 LEDs beat 3 primaries under broadband lights
+        all(np.isfinite(r["correlation_with_residual_gap"]) and r["correlation_with_residual_gap"] > 0.5 for r in main),
     )
-    return {"finding": 3, "verdict": verdict, "summary": summary, "rows": rows}
+    return _conclude(3, rows, criteria, _summary_3)
+
+
+def _summary_4(r: Dict) -> str:
+    return (
+        f"{r['scene']} ({r['backbone']}): PSNR {_fmt(r['gap_all_db'])} dB, ΔE2000 better by {_fmt(r['gap_delta_e'])}; "
+        f"white balance of the exact white image reaches {r['oracle_white_balance_psnr']:.1f} dB (mean over the lights where it is not exact)"
+    )
 
 
 def finding_4(results: Dict) -> Dict:
@@ -245,15 +263,7 @@ def finding_4(results: Dict) -> Dict:
                     ),
                 }
             )
-    if not rows:
-        return {"finding": 4, "verdict": "not tested", "rows": []}
-    verdict = "supported" if all(r["gap_all_db"] >= -TIE_DB for r in rows) else "not supported"
-    summary = "; ".join(
-        f"{r['scene']} ({r['backbone']}): PSNR {_fmt(r['gap_all_db'])} dB, ΔE2000 better by {_fmt(r['gap_delta_e'])}; "
-        f"white balance of the exact white image reaches {r['oracle_white_balance_psnr']:.1f} dB (mean over the lights where it is not exact)"
-        for r in rows
-    )
-    return {"finding": 4, "verdict": verdict, "summary": summary, "rows": rows}
+    return _conclude(4, rows, (all(r["gap_all_db"] >= -TIE_DB for r in rows),), _summary_4)
 
 
 def time_to_reach(curve: List[Dict], target: float, clock: str = "train_wall_s") -> float:

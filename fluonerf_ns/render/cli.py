@@ -29,22 +29,16 @@ from nerfstudio.utils import colormaps
 from nerfstudio.utils.rich_utils import CONSOLE
 
 from fluonerf_ns.utils.ffmpeg import ensure_ffmpeg_on_path
-from fluonerf_ns.render.lights import (
-    LightContext,
-    LightKey,
-    LightSpecError,
-    LightTrack,
-    Normalization,
+from fluonerf_ns.render.light_interpolation import LightKey, lights_at
+from fluonerf_ns.render.light_keyframes import (
     camera_path_frame_positions,
     camera_path_light_keys,
-    constant_track,
-    lights_at,
-    make_track,
-    parse_light,
     parse_sweep,
     sweep_positions,
-    unique_labels,
 )
+from fluonerf_ns.render.light_power import Normalization
+from fluonerf_ns.render.light_tracks import LightTrack, constant_track, make_track, unique_labels
+from fluonerf_ns.render.lights import LightContext, LightSpecError, parse_light
 from fluonerf_ns.render.trajectory import RenderResult, render_relit_trajectory
 
 

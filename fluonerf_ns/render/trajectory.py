@@ -22,7 +22,7 @@ import torch
 from torch import Tensor
 
 from fluonerf_ns.utils.ffmpeg import ensure_ffmpeg_on_path
-from fluonerf_ns.render.lights import LightTrack, write_tracks_json
+from fluonerf_ns.render.light_tracks import LightTrack, write_tracks_json
 
 Layout = Literal["separate", "side-by-side"]
 FrameCallback = Callable[[int, LightTrack, Tensor, np.ndarray], None]
