@@ -21,19 +21,36 @@ from fluonerf_ns.spectra.fitting import LightFitConfig, fit_light
 from fluonerf_ns.spectra.lights import read_spectra_csv
 
 
-def evaluate_run(pipeline, data_dir: Path, keep_views: Sequence[str] = (), extra_fits: Sequence[str] = ("spectral",)) -> Dict:
+#: fits a learned model is also scored with, beside the data set's own (``summary_<name>``); the primary
+#: images are the same, only the coefficients differ
+EXTRA_FITS: Dict[str, Dict] = {
+    "spectral": {"metric": "spectral"},  # the paper's eq. 4
+    "nonnegative_coefficients": {"constraint": "nonnegative_coefficients", "tikhonov": 0.0},  # the former default
+    "tikhonov_1e-4": {"tikhonov": 1e-4},  # signed, damped: less amplification of the primaries' errors
+    "tikhonov_1e-2": {"tikhonov": 1e-2},
+}
+
+
+def fit_config(name: str, camera: str) -> LightFitConfig:
+    """The LightFitConfig of a fit named in EXTRA_FITS (or a metric name: 'response', 'spectral')."""
+    options = EXTRA_FITS.get(name, {"metric": name})
+    return LightFitConfig(camera=camera, **options)
+
+
+def evaluate_run(pipeline, data_dir: Path, keep_views: Sequence[str] = (), extra_fits: Sequence[str] = tuple(EXTRA_FITS)) -> Dict:
     """``fluonerf_ns.eval.evaluate.evaluate_pipeline`` (what ``ns-eval`` writes per light), plus, for each
-    metric in ``extra_fits``, the test lights' spectra fitted with that metric onto the model's
-    primaries (``summary_<metric>``), e.g. the paper's point-wise spectral least squares. Test lights
-    are otherwise composed with the coefficients the dataparser gave them (the data set's
-    ``light_fit``, response-aware by default). Models without primary spectra (W-NeRF) get no extra fit.
+    fit named in ``extra_fits`` (EXTRA_FITS), the test lights' spectra fitted that way onto the model's
+    primaries (``summary_<name>``), e.g. the paper's point-wise spectral least squares or the former
+    non-negative coefficients. Test lights are otherwise composed with the coefficients the dataparser
+    gave them (the data set's ``light_fit``: response-aware, signed with a non-negative composed light,
+    by default). Models without primary spectra (W-NeRF) get no extra fit.
     """
     alternative = _alternative_coefficients(pipeline.model, Path(data_dir), extra_fits)
     return evaluate_pipeline(pipeline, data_dir, progress=False, keep_views=keep_views, alternative_coeffs=alternative)
 
 
 def _alternative_coefficients(model, data_dir: Path, metrics: Sequence[str]) -> Dict[str, Dict[str, np.ndarray]]:
-    """{metric: {test light: coefficients on the model's primaries}} for lights given as spectra."""
+    """{fit name: {test light: coefficients on the model's primaries}} for lights given as spectra."""
     spectra = getattr(model, "primary_spectra", None)
     if not metrics or spectra is None:
         return {}
@@ -42,7 +59,7 @@ def _alternative_coefficients(model, data_dir: Path, metrics: Sequence[str]) -> 
     camera = _camera(data_dir)
     return {
         metric: {
-            name: fit_light(spectrum, primaries, LightFitConfig(metric=metric, camera=camera), name=name, warn=False).coeffs  # type: ignore[arg-type]
+            name: fit_light(spectrum, primaries, fit_config(metric, camera), name=name, warn=False).coeffs
             for name, spectrum in lights.items()
         }
         for metric in metrics
@@ -97,7 +114,7 @@ def _camera(data_dir: Path) -> str:
 def light_fits(data_dir: Path, transforms_name: str, metric: str) -> Dict[str, Dict]:
     """Fit of every test light onto the primaries of ``transforms_name``: coefficients and residuals."""
     _, spectra = transforms_primaries(data_dir, transforms_name)
-    config = LightFitConfig(metric=metric, camera=_camera(data_dir))  # type: ignore[arg-type]
+    config = fit_config(metric, _camera(data_dir))
     fits = {}
     for name, spectrum in test_light_spectra(data_dir).items():
         fit = fit_light(spectrum, spectra, config, name=name, warn=False)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import re
+from fluonerf_ns.data.light_spec import safe_name
 
 #: the C linear per-primary images, [..., C*3], returned inside ``LightingMixin.primary_stack()``
 PRIMARY_STACK = "primary_linear"
@@ -10,4 +10,4 @@ PRIMARY_STACK = "primary_linear"
 
 def output_name(prefix: str, name: str) -> str:
     """An output name safe for files and the viewer's dropdown."""
-    return f"{prefix}_{re.sub(r'[^A-Za-z0-9_.-]+', '_', name)}"
+    return f"{prefix}_{safe_name(name)}"

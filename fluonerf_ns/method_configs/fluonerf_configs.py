@@ -19,6 +19,12 @@ from fluonerf_ns.models.fluonerf import FluoNeRFModelConfig
 from fluonerf_ns.models.fluonerf_vanilla import FluoNeRFVanillaModelConfig
 
 
+def _viewer(rays_per_chunk: int) -> ViewerConfig:
+    # 127.0.0.1, not nerfstudio's 0.0.0.0: the viewer has no authentication and its render panel
+    # writes camera-path files. Open it on purpose with --viewer.websocket-host 0.0.0.0 (or an SSH tunnel).
+    return ViewerConfig(num_rays_per_chunk=rays_per_chunk, websocket_host="127.0.0.1")
+
+
 def _datamanager(rays_per_batch: int) -> VanillaDataManagerConfig:
     return VanillaDataManagerConfig(
         _target=VanillaDataManager[FluoNeRFDataset],
@@ -41,7 +47,7 @@ def _trainer(method_name: str, model, rays_per_batch: int, optimizers: dict, **s
         method_name=method_name,
         pipeline=PerLightPipelineConfig(datamanager=_datamanager(rays_per_batch), model=model),
         optimizers=optimizers,
-        viewer=ViewerConfig(num_rays_per_chunk=model.eval_num_rays_per_chunk),
+        viewer=_viewer(model.eval_num_rays_per_chunk),
         vis="viewer",
         **schedule,
     )
