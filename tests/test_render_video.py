@@ -19,7 +19,7 @@ import pytest
 import torch
 
 from fluonerf_ns.data.image_io import write_linear_png16
-from fluonerf_ns.render.ffmpeg import ffmpeg_bin_dir, read_video
+from fluonerf_ns.utils.ffmpeg import ffmpeg_bin_dir, read_video
 from fluonerf_ns.spectra.camera import camera_response, camera_sensitivities
 from fluonerf_ns.spectra.fitting import fit_light
 from fluonerf_ns.spectra.lights import display_light, named_light
@@ -102,7 +102,8 @@ def read_png(path: Path) -> np.ndarray:
 
 
 def test_two_lights_equal_the_weighted_primaries(pipeline, tmp_path):
-    from fluonerf_ns.render.lights import LightContext, constant_track, parse_light
+    from fluonerf_ns.render.light_tracks import constant_track
+    from fluonerf_ns.render.lights import LightContext, parse_light
     from fluonerf_ns.render.trajectory import render_relit_trajectory
 
     model = pipeline.model
@@ -140,7 +141,8 @@ def test_two_lights_equal_the_weighted_primaries(pipeline, tmp_path):
 
 
 def test_side_by_side_and_labels(pipeline, tmp_path):
-    from fluonerf_ns.render.lights import LightContext, constant_track, parse_light
+    from fluonerf_ns.render.light_tracks import constant_track
+    from fluonerf_ns.render.lights import LightContext, parse_light
     from fluonerf_ns.render.trajectory import render_relit_trajectory
 
     context = LightContext.from_model(pipeline.model)

@@ -13,7 +13,7 @@ the relit screenshots (mean colours of regions away from the GUI panel). Screens
 ``test-artifacts/viewer/``.
 
 Needs Debian's ``chromium`` and ``chromium-driver`` and the ``selenium`` package (skipped without
-them unless ``FLUONERF_REQUIRE_BROWSER=1``); see ``fluonerf_ns/viewer/browser.py``.
+them unless ``FLUONERF_REQUIRE_BROWSER=1``); see ``tests/helpers/browser.py``.
 """
 
 from __future__ import annotations
@@ -33,9 +33,9 @@ import pytest
 from fluonerf_ns.data.image_io import linear_to_srgb, srgb_to_linear, write_linear_png16
 from fluonerf_ns.spectra.camera import camera_response, camera_sensitivities
 from fluonerf_ns.spectra.lights import display_light
-from fluonerf_ns.viewer.browser import Page, browser_missing, headless_chromium, patched_viser_icons, running_viewer, warm_up
 from fluonerf_ns.viewer.panel import CPU_MAX_RES, LABEL_PEAK, LABEL_SOURCE, LABEL_TEMPERATURE, weight_label
 from fluonerf_ns.viewer.relight import LED_PEAK_RANGE_NM, SOURCE_BLACKBODY, SOURCE_LED, TEMPERATURE_RANGE_K
+from tests.helpers.browser import Page, browser_missing, headless_chromium, patched_viser_icons, running_viewer, warm_up
 from tests.tiny_dataset import write_tiny_dataset
 from tests.trained_model import train_with_ns_train
 

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Dict, Iterator, List, Optional, Tuple
+from typing import Dict, Iterator, List, Literal, Optional, Tuple
 
 import torch
 from torch import Tensor
@@ -15,20 +17,14 @@ from nerfstudio.utils.rich_utils import CONSOLE
 from rich.markup import escape
 
 from fluonerf_ns.data.image_io import linear_to_srgb
-from fluonerf_ns.data.light_spec import (
-    FluoNeRFDataError,
-    check_light_output_names,
-    safe_name,
-)
+from fluonerf_ns.data.light_spec import FluoNeRFDataError, check_light_output_names
 from fluonerf_ns.dataparsers.fluonerf_dataparser import COEFFS_KEY
-from fluonerf_ns.models.superposition import compose
-
-PRIMARY_STACK = "primary_linear"
-
-
-def output_name(prefix: str, name: str) -> str:
-    """An output name safe for files and the viewer's dropdown."""
-    return f"{prefix}_{safe_name(name)}"
+from fluonerf_ns.lights.keys import PRIMARY_STACK, output_name
+from fluonerf_ns.models.superposition import BackgroundColor, compose
+from fluonerf_ns.spectra.display_transform import DisplayTransformConfig
+from fluonerf_ns.utils.ffmpeg import ensure_ffmpeg_on_path
+from fluonerf_ns.utils import checkpoint_compat
+from fluonerf_ns.viewer.panel import RelightingPanel
 
 
 def lpips_weights_present() -> bool:
@@ -40,6 +36,38 @@ def quantise_8bit(encoded: Tensor) -> Tensor:
     return torch.round(encoded.clamp(0, 1) * 255.0) / 255.0
 
 
+@dataclass
+class LightingModelConfig:
+    """The lighting options of every FluoNeRF model config (mixed in before nerfstudio's config)."""
+
+    background_color: BackgroundColor = "last_sample"  # type: ignore[assignment]
+    """What fills transmittance left at the far end: 'last_sample' (linear, so superposition holds) or 'black'."""
+    skip_inactive_heads: bool = True
+    """In training, evaluate head c only on rays whose coefficient a_c is non-zero."""
+    display_exposure: float = 1.0
+    """Linear gain before sRGB encoding of the displayed outputs (rgb, primary_*, rgb_*)."""
+    rgb_loss_space: Literal["linear", "srgb"] = "srgb"
+    """Where the training loss compares the composed prediction with the pixel: 'srgb' (after encoding, so dark pixels and dim frames, e.g. under one narrow LED, weigh as in the 8-bit metrics) or 'linear' camera values."""
+    relight_lights: Tuple[str, ...] = ()
+    """Named lights (e.g. D65, A, led:405, blackbody:3000) rendered as extra outputs rgb_<name>, beside the data set's relight_lights."""
+    compute_lpips: bool = True
+    """Compute LPIPS in evaluation when torchvision's AlexNet weights are already on disk (never downloads)."""
+    display_transform: DisplayTransformConfig = field(default_factory=DisplayTransformConfig)
+    """How displayed outputs (rgb, primary_*, rgb_*, the viewer, fluonerf-render) turn camera RGB into colours: white balance and camera→sRGB matrix ('srgb', default) or camera RGB as is ('camera'); metrics always use camera RGB."""
+
+
+def refuse_unused_options(config, config_class, unused: Dict[str, str]) -> None:
+    """Raise one clear error for an inherited option set away from its default that the model ignores."""
+    defaults = {f.name: f.default for f in dataclasses.fields(config_class)}
+    for name, why in unused.items():
+        value = getattr(config, name)
+        if value != defaults[name]:
+            raise ValueError(
+                f"{type(config).__name__}.{name}={value!r}: FluoNeRF does not use this nerfacto option ({why}); "
+                f"leave it at {defaults[name]!r}"
+            )
+
+
 class LightingMixin:
     """Mixed into a nerfstudio Model. Expects ``self.kwargs['metadata']['fluonerf']`` from the dataparser."""
 
@@ -47,6 +75,9 @@ class LightingMixin:
     relight_names: List[str]
 
     def setup_lighting(self, default_num_primaries: int = 3) -> None:
+        # nerfstudio's eval_setup and trainer build the pipeline before torch.load reads a checkpoint,
+        # and give no hook around that load: building a FluoNeRF model is the narrowest place.
+        checkpoint_compat.install()
         info = self.kwargs.get("metadata", {}).get("fluonerf")  # type: ignore[attr-defined]
         if info is None:
             raise ValueError("FluoNeRF models need the fluonerf-data dataparser (no light metadata found)")
@@ -79,8 +110,6 @@ class LightingMixin:
             from torchmetrics.image.lpip import LearnedPerceptualImagePatchSimilarity
 
             self.lpips = LearnedPerceptualImagePatchSimilarity(normalize=True)
-        from fluonerf_ns.viewer.panel import RelightingPanel
-
         # nerfstudio's viewer finds this ViewerControl on the model and sets up the relighting panel
         self.relighting_panel = RelightingPanel()
 
@@ -98,6 +127,12 @@ class LightingMixin:
         and viewing lights are not learned: they come from the data set as it is now (a checkpoint's
         lights under new names would show the wrong light; another number of them would not load).
         """
+        # ns-render checks ``shutil.which("ffmpeg")`` right after its ``eval_setup``, with no plugin code
+        # in between: loading a trained FluoNeRF model is the narrowest place to put one on PATH
+        try:
+            ensure_ffmpeg_on_path()
+        except RuntimeError:  # a render will say so; loading itself needs no ffmpeg
+            pass
         state = reconcile_checkpoint_lights(self, dict(state_dict))
         return super().load_state_dict(state, strict=strict, assign=assign)  # type: ignore[misc]
 

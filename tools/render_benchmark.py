@@ -1,6 +1,6 @@
 """Time per frame of relit rendering: one light, N lights from one field evaluation, and N evaluations.
 
-    python -m fluonerf_ns.render.benchmark --load-config outputs/.../config.yml --frames 8 --num-lights 5
+    python -m tools.render_benchmark --load-config outputs/.../config.yml --frames 8 --num-lights 5
 
 Renders the same spiral (around the first eval camera, the ns-render spiral) three ways and
 prints milliseconds per frame: fluonerf-render with one light; fluonerf-render with N lights at
@@ -44,7 +44,8 @@ class Benchmark:
         from nerfstudio.utils.rich_utils import CONSOLE
 
         from fluonerf_ns.dataparsers.fluonerf_dataparser import COEFFS_KEY
-        from fluonerf_ns.render.lights import LightContext, constant_track, parse_light, unique_labels
+        from fluonerf_ns.render.light_tracks import constant_track, unique_labels
+        from fluonerf_ns.render.lights import LightContext, parse_light
         from fluonerf_ns.render.trajectory import render_relit_trajectory
 
         _, pipeline, _, _ = eval_setup(self.load_config, test_mode="test")
