@@ -1,4 +1,5 @@
-"""fluonerf-bench: the quick path on a tiny scene writes its files; findings arithmetic; ns-eval on a bench run."""
+"""fluonerf-bench: the quick path on tiny scenes writes its files; a killed bench resumes to the same report;
+findings arithmetic; ns-eval on a bench run."""
 
 from __future__ import annotations
 
@@ -6,16 +7,27 @@ import csv
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
+import psutil
 import pytest
 
-from fluonerf_ns.bench.cli import Bench, assign_groups
+from fluonerf_ns.bench.cli import Bench
 from fluonerf_ns.bench.findings import all_findings, finding_2, time_to_reach
+from fluonerf_ns.bench.scheduler import scene_order
 
-BENCH = str(Path(sys.executable).with_name("fluonerf-bench"))
+BENCH = [sys.executable, "-m", "fluonerf_ns.bench.cli"]
+# two tiny scenes, one Ray CPU: the scene tasks run one after the other on a local Ray runtime
+TINY = [
+    "--preset", "quick", "--scenes", "pumpkin-display", "woodwork-display",
+    "--resolution", "12", "--train-views", "6", "--test-views", "1", "--iterations", "4",
+    "--methods", "fluonerf-cpu", "fluonerf-wnerf-cpu", "fluonerf-rgbnerf-cpu", "--eval-fractions", "0.5", "1.0", "--workers", "1",
+]
+ENV = dict(os.environ, CUDA_VISIBLE_DEVICES="", RAY_ADDRESS="")
 
 
 def _point(step, wall, psnr, **extra):
@@ -57,29 +69,35 @@ def test_finding_2_reads_the_edge_share_of_the_extra_error():
     assert [f["finding"] for f in all_findings(results)] == [1, 2, 3, 4, 5]
 
 
-def test_workers_own_whole_scenes_balanced_by_cost():
+def test_each_scene_is_one_task_and_the_most_expensive_starts_first():
     preset = Bench(preset="default").build_preset()
-    groups = assign_groups(preset, 2)
-    assert sorted(k for g in groups for k in g) == sorted(s.key for s in preset.scenes)
-    vanilla_scene = next(r.scene for r in preset.runs if r.method == "fluonerf-vanilla")
-    assert sum(vanilla_scene in g for g in groups) == 1
+    order = scene_order(preset)
+    assert sorted(order) == sorted(s.key for s in preset.scenes)
+    # pumpkin-display holds the vanilla run (50x the cost of an iteration), so it starts first
+    assert order[0] == next(r.scene for r in preset.runs if r.method == "fluonerf-vanilla")
 
 
-def test_quick_path_on_a_tiny_scene_writes_its_files_and_ns_eval_reads_a_run(tmp_path):
-    out = tmp_path / "bench"
-    command = [
-        BENCH, "--preset", "quick", "--output-dir", str(out), "--scenes", "pumpkin-display",
-        "--resolution", "12", "--train-views", "6", "--test-views", "1", "--iterations", "4",
-        "--methods", "fluonerf-cpu", "fluonerf-wnerf-cpu", "fluonerf-rgbnerf-cpu", "--eval-fractions", "0.5", "1.0", "--workers", "1",
-    ]
-    result = subprocess.run(command, capture_output=True, text=True, env=dict(os.environ, CUDA_VISIBLE_DEVICES=""), timeout=600)
+@pytest.fixture(scope="module")
+def uninterrupted_bench(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench") / "uninterrupted"
+    result = subprocess.run(BENCH + TINY + ["--output-dir", str(out)], capture_output=True, text=True, env=ENV, timeout=900)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    # a dedicated machine (CI) starts Ray's local runtime; on a heavily loaded one Ray's start-up can time
+    # out, and the bench then runs the same scene tasks in its own process
+    on_ray = "local Ray runtime, 1 CPU(s)" in result.stdout
+    assert on_ray or (os.environ.get("CI") != "true" and "this process (no Ray runtime)" in result.stdout), result.stdout[-3000:]
+    return out
+
+
+def test_quick_path_on_tiny_scenes_writes_its_files_and_ns_eval_reads_a_run(uninterrupted_bench, tmp_path):
+    out = uninterrupted_bench
     for name in ("results.json", "findings.json", "report.md", "curves.csv", "per_light.csv", "fit_residuals.csv",
                  "bench_error_vs_time.png", "bench_error_vs_cpu_time.png", "bench_per_light.png", "bench_error_maps.png"):
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
     results = json.loads((out / "results.json").read_text())
     names = {run["name"] for run in results["runs"].values()}
     assert names == {"fluonerf-cpu", "wnerf-cpu", "rgbnerf-cpu"}
+    assert len(results["runs"]) == 5  # woodwork is not fluorescent: no RGB-NeRF run
     for run in results["runs"].values():
         assert [p["fraction"] for p in run["curve"]] == [0.5, 1.0]
         assert run["curve"][-1]["step"] == run["iterations"]
@@ -87,7 +105,7 @@ def test_quick_path_on_a_tiny_scene_writes_its_files_and_ns_eval_reads_a_run(tmp
     refs = results["references"]["pumpkin-display"]
     assert {"oracle_primaries_response", "oracle_primaries_spectral", "oracle_white_balance"} <= set(refs)
     with open(out / "curves.csv") as handle:
-        assert len(list(csv.DictReader(handle))) == 2 * len(names)
+        assert len(list(csv.DictReader(handle))) == 2 * len(results["runs"])
     assert len(json.loads((out / "findings.json").read_text())) == 5
 
     # the bench's runs are ordinary nerfstudio runs: ns-eval's own code loads one and writes its JSON
@@ -97,3 +115,53 @@ def test_quick_path_on_a_tiny_scene_writes_its_files_and_ns_eval_reads_a_run(tmp
     ComputePSNR(load_config=Path(run["checkpoint_config"]), output_path=tmp_path / "eval.json").main()
     metrics = json.loads((tmp_path / "eval.json").read_text())["results"]
     assert {"psnr", "ssim", "per_light/all/psnr", "per_light/PB/psnr_edges"} <= set(metrics)
+
+
+_TIMINGS = {"train_wall_s", "train_cpu_s", "setup_wall_s", "eval_wall_s", "generation", "meta"}
+
+
+def _report_without_timings(out: Path) -> str:
+    """results.json, findings.json and per_light.csv of a bench, less the clocks, with OUTPUT_DIR as 'OUT'."""
+
+    def strip(value):
+        if isinstance(value, dict):
+            return {k: strip(v) for k, v in value.items() if k not in _TIMINGS}
+        if isinstance(value, list):
+            return [strip(v) for v in value]
+        return value
+
+    text = json.dumps(strip(json.loads((out / "results.json").read_text())), sort_keys=True)
+    text += (out / "findings.json").read_text() + (out / "per_light.csv").read_text()
+    return text.replace(str(out.resolve()), "OUT").replace(str(out), "OUT")
+
+
+def test_bench_killed_after_its_first_run_resumes_to_the_same_report(uninterrupted_bench, tmp_path):
+    out = tmp_path / "killed"
+    records = out / "work" / "runs"
+    command = BENCH + TINY + ["--output-dir", str(out), "--no-plots"]
+    with open(tmp_path / "first.log", "w") as log:
+        bench = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=ENV, start_new_session=True)
+        deadline = time.monotonic() + 900
+        while not list(records.glob("*.json")) and bench.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.2)
+        # a crash of the whole bench: the driver, the Ray runtime it started and the task's worker process
+        alive = bench.poll() is None
+        family = psutil.Process(bench.pid).children(recursive=True) if alive else []
+        for process in ([psutil.Process(bench.pid)] + family) if alive else []:
+            try:
+                process.send_signal(signal.SIGKILL)
+            except psutil.NoSuchProcess:
+                pass
+        bench.wait()
+        psutil.wait_procs(family, timeout=30)
+    assert bench.returncode == -signal.SIGKILL, (tmp_path / "first.log").read_text()[-3000:]
+    stored = {p.name: p.stat().st_mtime_ns for p in records.glob("*.json")}
+    assert 1 <= len(stored) < 5, stored  # the second scene had not started
+    assert not (out / "results.json").exists()
+
+    result = subprocess.run(command + ["--resume"], capture_output=True, text=True, env=ENV, timeout=900)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    assert f"{5 - len(stored)} of 5 runs" in result.stdout
+    # the runs stored before the kill were not trained again
+    assert {name: (records / name).stat().st_mtime_ns for name in stored} == stored
+    assert _report_without_timings(out) == _report_without_timings(uninterrupted_bench)

@@ -5,6 +5,11 @@
     fluonerf-bench --preset gpu --output-dir outputs/bench-gpu           # one GPU
     fluonerf-bench --preset quick --methods fluonerf-cpu fluonerf-wnerf-cpu --scenes pumpkin-display
     fluonerf-bench --report-only --output-dir outputs/bench-quick        # redo tables and figures
+    fluonerf-bench --preset default --output-dir outputs/bench --resume  # after a kill: train only what is missing
+    fluonerf-bench --preset gpu --ray-address ray://head:10001 ...      # on an existing Ray cluster
+
+The runs are Ray tasks, one per scene (its runs interleaved in one process; fluonerf_ns/bench/scheduler.py),
+on a local Ray runtime unless --ray-address or RAY_ADDRESS names a cluster.
 
 Every run is evaluated at fractions of its budget (all metrics, per test light, masked to
 fluorescent pixels and depth edges), giving error-versus-time curves; beside them, reference
@@ -17,7 +22,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import subprocess
 import sys
 import time
 from dataclasses import dataclass
@@ -26,10 +30,7 @@ from typing import Dict, List, Literal, Optional, Tuple
 
 import tyro
 
-from fluonerf_ns.bench.presets import PRESETS, Preset, RunSpec, backbone_of, get_preset
-
-# relative cost of one iteration, for sharing scenes between workers
-_COST = {"vanilla": 50.0}
+from fluonerf_ns.bench.presets import Preset, RunSpec, backbone_of, get_preset
 
 
 @dataclass
@@ -59,7 +60,13 @@ class Bench:
     test_views: Optional[int] = None
     """Override the number of held-out views of every scene (each under every test light)."""
     workers: Optional[int] = None
-    """Processes, each owning whole scenes (default: 2 on CPU, 1 on CUDA)."""
+    """CPUs of the local Ray runtime, i.e. scenes trained at once, each in its own process
+    (default: 2 on CPU, 1 on CUDA); a cluster's own resources decide there."""
+    ray_address: Optional[str] = None
+    """An existing Ray cluster to run on (e.g. ray://head:10001 or auto; default: $RAY_ADDRESS, else a
+    local runtime). Its nodes need this package installed and OUTPUT_DIR at the same path."""
+    resume: bool = False
+    """Keep the runs already stored in OUTPUT_DIR (made with the same settings) and train only the others."""
     threads: Optional[int] = None
     """torch threads per worker (default: the preset's; 1 on CPU, which is fastest on a shared machine)."""
     device: Optional[Literal["cpu", "cuda"]] = None
@@ -116,30 +123,41 @@ class Bench:
         started = time.perf_counter()
         preset = self.build_preset()
         workers = self.workers or (1 if preset.device == "cuda" else 2)
-        groups = assign_groups(preset, workers)
+        from fluonerf_ns.bench import scheduler
+
         out.mkdir(parents=True, exist_ok=True)
         (out / "work").mkdir(exist_ok=True)
-        from fluonerf_ns.bench.worker import preset_to_json
-
-        plan = {"preset": preset_to_json(preset), "groups": groups, "output_dir": str(out.resolve()), "regenerate": self.regenerate, "seed": self.seed}
-        plan_path = out / "work" / "plan.json"
-        plan_path.write_text(json.dumps(plan, indent=1))
+        if not self.resume:
+            scheduler.clear_records(out)
+        (out / "work" / "plan.json").write_text(json.dumps(scheduler.plan_json(preset, out, self.regenerate, self.seed), indent=1))
+        work = scheduler.missing_work(preset, out, self.seed)
+        todo = sum(len(runs) for runs, _ in work.values())
         load_start = _load()
-        print(f"fluonerf-bench {preset.name}: {len(preset.runs)} runs on {len(preset.scenes)} scenes, {len(groups)} worker(s): "
-              + "; ".join(", ".join(g) for g in groups) + f" (progress: {out}/work/worker_*.log)", flush=True)
-        run_workers(plan_path, len(groups), out)
-        merged: Dict = {"scenes": {}, "runs": {}, "references": {}, "generation": {}}
-        for index in range(len(groups)):
-            part = json.loads((out / "work" / f"group_{index}.json").read_text())
-            for key in merged:
-                merged[key].update(part.get(key, {}))
-        # keep the preset's order of scenes and runs
-        merged["scenes"] = {s.key: merged["scenes"][s.key] for s in preset.scenes if s.key in merged["scenes"]}
-        merged["runs"] = {r.key: merged["runs"][r.key] for r in preset.runs if r.key in merged["runs"]}
+        failures: Dict[str, str] = {}
+        where = "nothing to run"
+        if work:
+            import ray
+
+            where = scheduler.start_ray(self.ray_address, workers)
+            if where is None:
+                where = "this process (no Ray runtime)"
+            print(f"fluonerf-bench {preset.name}: {todo} of {len(preset.runs)} runs on {len(work)} scene task(s), {where} "
+                  f"(progress: {out}/work/<scene>.log)", flush=True)
+            try:
+                if ray.is_initialized():
+                    failures = scheduler.run_tasks(preset, out, work, self.regenerate, self.seed)
+                else:
+                    failures = scheduler.run_in_process(preset, out, work, self.regenerate, self.seed)
+            finally:
+                ray.shutdown()
+        merged = scheduler.collect(preset, out, self.seed)
         merged["meta"] = {
             "preset": preset.name,
             "description": preset.description,
-            "workers": len(groups),
+            "workers": workers,
+            "ray": where,
+            "resumed_runs": len(preset.runs) - todo,
+            "failed": failures,
             "threads": preset.threads,
             "device": preset.device,
             "rays_per_batch": preset.rays_per_batch,
@@ -150,11 +168,24 @@ class Bench:
             "cpu_count": os.cpu_count(),
             "command": " ".join(sys.argv),
         }
+        for message in failures.values():
+            print(f"fluonerf-bench: FAILED {message}", flush=True)
+        if not merged["runs"]:
+            raise SystemExit(f"fluonerf-bench: no run finished ({len(failures)} failure(s) above)")
         summary = write_report(merged, out, self.plots)
         merged["meta"]["total_wall_s"] = time.perf_counter() - started
-        (out / "results.json").write_text(json.dumps(merged, indent=1, default=str))
+        _write_atomic(out / "results.json", json.dumps(merged, indent=1, default=str))
         print(f"fluonerf-bench {preset.name}: done in {merged['meta']['total_wall_s'] / 60:.1f} min", flush=True)
         _print_findings(summary["findings"], out)
+        if failures:
+            raise SystemExit(f"fluonerf-bench: {len(failures)} failure(s) (see above); the report covers the runs that finished; "
+                             "--resume retries only the missing runs")
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    temporary = path.with_name(f".{path.name}.tmp")
+    temporary.write_text(text)
+    os.replace(temporary, path)
 
 
 def _load() -> str:
@@ -168,41 +199,6 @@ def _print_findings(findings, out: Path) -> None:
     for f in findings:
         print(f"({f['finding']}) {f['claim']}: {f['verdict'].upper()} - {f['summary']}", flush=True)
     print(f"tables and figures: {out}/report.md, results.json, curves.csv, per_light.csv, bench_*.png", flush=True)
-
-
-def assign_groups(preset: Preset, workers: int) -> List[List[str]]:
-    """Share whole scenes among workers, balancing the estimated training cost (greedy)."""
-    cost: Dict[str, float] = {s.key: 0.0 for s in preset.scenes}
-    for run in preset.runs:
-        factor = _COST.get(backbone_of(run.method), 1.0) * (1.6 if "rgbnerf" in run.method else 1.0)
-        cost[run.scene] += run.iterations * factor
-    groups: List[List[str]] = [[] for _ in range(max(1, min(workers, len(cost))))]
-    loads = [0.0] * len(groups)
-    for key in sorted(cost, key=lambda k: -cost[k]):
-        index = loads.index(min(loads))
-        groups[index].append(key)
-        loads[index] += cost[key]
-    order = [s.key for s in preset.scenes]
-    return [sorted(g, key=order.index) for g in groups if g]
-
-
-def run_workers(plan_path: Path, count: int, out: Path) -> None:
-    """Start the workers (python -m fluonerf_ns.bench.worker) and wait; fail with a log's tail."""
-    env = dict(os.environ)
-    processes = []
-    for index in range(count):
-        log = open(out / "work" / f"worker_{index}.log", "w")
-        command = [sys.executable, "-m", "fluonerf_ns.bench.worker", str(plan_path), str(index)]
-        processes.append((subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=env), log, index))
-    failed = []
-    for process, log, index in processes:
-        process.wait()
-        log.close()
-        if process.returncode != 0:
-            failed.append(index)
-    if failed:
-        tails = "\n".join(f"--- worker {i} ---\n" + (out / "work" / f"worker_{i}.log").read_text()[-3000:] for i in failed)
-        raise SystemExit(f"fluonerf-bench: worker(s) {failed} failed\n{tails}")
 
 
 def entrypoint() -> None:

@@ -5,7 +5,10 @@ A ``TrainingRun`` sets up a method's pipeline, optimizers and callbacks exactly 
 steps it with nerfstudio's own ``Trainer.train_iteration``. The bench advances every run of a
 preset by the same fraction of its budget in turn, so a slow-down of the shared machine hits
 every method alike; only training is timed (wall clock and process CPU time), never evaluation.
-The runs write nerfstudio's config.yml and a final checkpoint, so ``ns-eval`` loads them.
+Each run keeps its own random state (torch, numpy, random), swapped in around its slices, so
+its result does not depend on which other runs share the process: a run retrained alone on
+``--resume`` gives what it gave beside the others. The runs write nerfstudio's config.yml and a
+final checkpoint (written under a temporary name, then renamed), so ``ns-eval`` loads them.
 """
 
 from __future__ import annotations
@@ -13,11 +16,15 @@ from __future__ import annotations
 import contextlib
 import copy
 import io
+import os
+import random
+import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Dict, List, Optional
+from typing import Any, Dict, List, Optional
 
+import numpy as np
 import torch
 
 from nerfstudio.engine.callbacks import TrainingCallbackAttributes, TrainingCallbackLocation
@@ -76,6 +83,33 @@ def prepare_config(
     return config
 
 
+def _random_state() -> Dict[str, Any]:
+    state = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "random": random.getstate()}
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def _set_random_state(state: Dict[str, Any]) -> None:
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])
+    random.setstate(state["random"])
+    if "cuda" in state:
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+@contextlib.contextmanager
+def own_random_state(owner: "TrainingRun"):
+    """Run the block with ``owner``'s random state; keep what it leaves for the owner's next block."""
+    outside = _random_state()
+    _set_random_state(owner.random_state)
+    try:
+        yield
+    finally:
+        owner.random_state = _random_state()
+        _set_random_state(outside)
+
+
 @dataclass
 class TrainingRun:
     """One method on one data set, trained step by step in this process."""
@@ -90,7 +124,11 @@ class TrainingRun:
 
     def __post_init__(self) -> None:
         started = time.perf_counter()
-        torch.manual_seed(self.config.machine.seed)
+        outside = _random_state()
+        seed = self.config.machine.seed
+        torch.manual_seed(seed)
+        np.random.seed(seed)
+        random.seed(seed)
         with quiet():
             self.config.save_config()
             self.trainer = Trainer(self.config)
@@ -107,6 +145,8 @@ class TrainingRun:
             datamanager = trainer.pipeline.datamanager
             if hasattr(datamanager, "train_dataparser_outputs"):
                 datamanager.train_dataparser_outputs.save_dataparser_transform(self.config.get_base_dir() / "dataparser_transforms.json")
+        self.random_state = _random_state()
+        _set_random_state(outside)
         self.setup_wall_s = time.perf_counter() - started
 
     @property
@@ -123,11 +163,18 @@ class TrainingRun:
 
     def train(self, num_steps: int) -> None:
         """Advance by up to ``num_steps`` iterations (never past the budget), timing only them."""
-        trainer = self.trainer
         end = min(self.step + num_steps, self.budget)
         if end <= self.step:
             return
         wall, cpu = time.perf_counter(), time.process_time()
+        with own_random_state(self):
+            self._steps(end)
+        self.train_wall_s += time.perf_counter() - wall
+        self.train_cpu_s += time.process_time() - cpu
+        self.step = end
+
+    def _steps(self, end: int) -> None:
+        trainer = self.trainer
         for step in range(self.step, end):
             trainer.step = step
             trainer.pipeline.train()
@@ -137,14 +184,28 @@ class TrainingRun:
             for callback in trainer.callbacks:
                 callback.run_callback_at_location(step, location=TrainingCallbackLocation.AFTER_TRAIN_ITERATION)
         self.losses.append(float(loss))
-        self.train_wall_s += time.perf_counter() - wall
-        self.train_cpu_s += time.process_time() - cpu
-        self.step = end
 
     def save(self) -> Path:
-        """Write nerfstudio's checkpoint of the current step (ns-eval loads the latest)."""
-        with quiet():
-            self.trainer.save_checkpoint(max(self.step - 1, 0))
+        """Write nerfstudio's checkpoint of the current step (ns-eval loads the latest), atomically:
+        nerfstudio writes it into a temporary folder, then it is renamed into ``nerfstudio_models``."""
+        trainer = self.trainer
+        final = trainer.checkpoint_dir
+        staging = final.with_name(f".{final.name}.{os.getpid()}.tmp")
+        shutil.rmtree(staging, ignore_errors=True)
+        trainer.checkpoint_dir = staging
+        try:
+            with quiet():
+                trainer.save_checkpoint(max(self.step - 1, 0))
+        finally:
+            trainer.checkpoint_dir = final
+        final.mkdir(parents=True, exist_ok=True)
+        (written,) = staging.glob("*.ckpt")
+        os.replace(written, final / written.name)
+        staging.rmdir()
+        if self.config.save_only_latest_checkpoint:
+            for old in final.glob("*.ckpt"):
+                if old.name != written.name:
+                    old.unlink()
         return self.config.get_base_dir() / "config.yml"
 
     def timing(self) -> Dict[str, float]:

@@ -1,28 +1,30 @@
-"""One bench worker: generate its scenes, train its runs interleaved, evaluate, compute references.
+"""One bench task: generate a scene, train its runs interleaved, evaluate, store each run as it finishes.
 
-    python -m fluonerf_ns.bench.worker <plan.json> <group index>
-
-The plan (written by ``fluonerf-bench``) lists the preset and which scenes each worker owns; a
-worker owns whole scenes, so the runs compared with each other (fluonerf-cpu and
-fluonerf-vanilla of one scene, say) share one process and are interleaved slice by slice.
+``fluonerf-bench`` starts one Ray task per scene (``run_scene``). A scene's runs are the ones
+compared with each other (fluonerf-cpu and fluonerf-vanilla of one scene, say), so they share one
+process and advance slice by slice. Every finished run is stored at once, atomically (checkpoint,
+predictions, then its record ``work/runs/<scene>__<run>.json`` last, each written to a temporary
+name and renamed), so a killed bench loses only the runs in flight and ``--resume`` trains only
+what has no record. A run that fails is logged with its traceback and the scene's other runs go on.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
-import sys
+import os
 import time
 import traceback
 from pathlib import Path
-from typing import Dict, List
+from typing import Dict, List, Optional
 
 import numpy as np
 import torch
 
 from fluonerf_ns.bench import evaluation
 from fluonerf_ns.bench.presets import TRANSFORMS, Preset, RunSpec, SceneSpec, backbone_of, method_family
-from fluonerf_ns.bench.runner import TrainingRun, prepare_config
+from fluonerf_ns.bench.runner import TrainingRun, own_random_state, prepare_config
 
 
 def preset_from_json(data: Dict) -> Preset:
@@ -81,40 +83,99 @@ def _log(message: str) -> None:
     print(f"[{time.strftime('%H:%M:%S')}] {message}", flush=True)
 
 
-def run_group(preset: Preset, scene_keys: List[str], output_dir: Path, regenerate: bool = False, seed: int = 42) -> Dict:
-    """Everything of the scenes ``scene_keys``: returns the group's results (see ``findings``)."""
+def run_record_path(output_dir: Path, run_key: str) -> Path:
+    """Where a finished run's record is stored (its presence means the run is done)."""
+    return Path(output_dir) / "work" / "runs" / (run_key.replace("/", "__") + ".json")
+
+
+def scene_record_path(output_dir: Path, scene_key: str) -> Path:
+    """Where a scene's record (settings, generation time, reference rows) is stored."""
+    return Path(output_dir) / "work" / "scenes" / f"{scene_key}.json"
+
+
+def run_fingerprint(preset: Preset, spec: RunSpec, seed: int) -> Dict:
+    """Everything a run's result depends on: a stored record is reused only when this matches."""
+    return {
+        "run": dataclasses.asdict(spec),
+        "scene": dataclasses.asdict(preset.scene(spec.scene)),
+        "rays_per_batch": preset.rays_per_batch,
+        "eval_fractions": list(preset.eval_fractions),
+        "slices": preset.slices,
+        "device": preset.device,
+        "seed": seed,
+    }
+
+
+def scene_fingerprint(preset: Preset, scene_key: str) -> Dict:
+    return {"scene": dataclasses.asdict(preset.scene(scene_key))}
+
+
+def read_record(path: Path, fingerprint: Dict) -> Optional[Dict]:
+    """The stored record at ``path`` if it was made with ``fingerprint``'s settings, else None."""
+    if not path.is_file():
+        return None
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return record if record.get("fingerprint") == json.loads(json.dumps(fingerprint, default=_json_default)) else None
+
+
+def write_json_atomic(path: Path, data: Dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    temporary.write_text(json.dumps(data, default=_json_default))
+    os.replace(temporary, path)
+
+
+def run_scene(
+    preset: Preset,
+    scene_key: str,
+    run_keys: List[str],
+    output_dir: Path,
+    regenerate: bool = False,
+    seed: int = 42,
+    references_needed: bool = True,
+) -> Dict[str, str]:
+    """Generate scene ``scene_key``, train and store its runs ``run_keys``, store its references.
+
+    Returns the failed runs (run key -> error line); the finished ones are in their records.
+    """
     if preset.threads:
         torch.set_num_threads(preset.threads)
     output_dir = Path(output_dir)
     device = preset.device
     if device == "cuda" and not torch.cuda.is_available():
-        raise SystemExit("fluonerf-bench: this preset trains on CUDA and no GPU is visible (use --device cpu)")
-    results: Dict = {"scenes": {}, "runs": {}, "references": {}, "generation": {}}
-    for key in scene_keys:
-        spec = preset.scene(key)
-        _log(f"scene {key}: generating")
-        results["generation"][key] = ensure_scene(spec, output_dir / "data" / key, regenerate)
-        results["scenes"][key] = dataclasses.asdict(spec)
+        raise RuntimeError("fluonerf-bench: this preset trains on CUDA and no GPU is visible (use --device cpu)")
+    spec_scene = preset.scene(scene_key)
+    data_dir = output_dir / "data" / scene_key
+    _log(f"scene {scene_key}: generating")
+    generation = ensure_scene(spec_scene, data_dir, regenerate)
 
-    specs = [r for r in preset.runs if r.scene in scene_keys]
+    from fluonerf_ns.method_configs.baseline_configs import ALL_CONFIGS
+
+    specs = [r for r in preset.runs if r.key in run_keys]
+    failed: Dict[str, str] = {}
     runs: Dict[str, TrainingRun] = {}
+    records: Dict[str, Dict] = {}
     for spec in specs:
-        from fluonerf_ns.method_configs.baseline_configs import ALL_CONFIGS
-
-        data_dir = output_dir / "data" / spec.scene
-        config = prepare_config(
-            ALL_CONFIGS[spec.method],
-            data_dir / TRANSFORMS[spec.training_set],
-            output_dir / "runs",
-            spec.scene,
-            spec.name,
-            spec.iterations,
-            preset.rays_per_batch,
-            device=device,
-            seed=seed,
-        )
-        runs[spec.key] = TrainingRun(spec.key, config)
-        results["runs"][spec.key] = {
+        try:
+            config = prepare_config(
+                ALL_CONFIGS[spec.method],
+                data_dir / TRANSFORMS[spec.training_set],
+                output_dir / "runs",
+                spec.scene,
+                spec.name,
+                spec.iterations,
+                preset.rays_per_batch,
+                device=device,
+                seed=seed,
+            )
+            runs[spec.key] = TrainingRun(spec.key, config)
+        except Exception as error:  # noqa: BLE001 - one failed run must not stop the others
+            failed[spec.key] = _failure(spec.key, "setting up", error)
+            continue
+        records[spec.key] = {
             "scene": spec.scene,
             "name": spec.name,
             "method": spec.method,
@@ -129,43 +190,83 @@ def run_group(preset: Preset, scene_keys: List[str], output_dir: Path, regenerat
         }
         _log(f"run {spec.key}: {spec.method} on {TRANSFORMS[spec.training_set]}, {spec.iterations} iterations")
 
-    keep = {key: evaluation.keep_view(output_dir / "data" / key) for key in scene_keys}
+    keep = evaluation.keep_view(data_dir)
     eval_fractions = {round(f, 6) for f in preset.eval_fractions}
+    last_fraction = max(eval_fractions)
     for fraction in _fractions(preset):
         for spec in specs:  # interleaved: every run advances to the same fraction of its budget in turn
-            run = runs[spec.key]
-            run.train(int(round(fraction * run.budget)) - run.step)
+            run = runs.get(spec.key)
+            if run is None or spec.key in failed:
+                continue
+            try:
+                run.train(int(round(fraction * run.budget)) - run.step)
+            except Exception as error:  # noqa: BLE001
+                failed[spec.key] = _failure(spec.key, f"training (step {run.step})", error)
         if fraction not in eval_fractions:
             continue
         for spec in specs:
-            run = runs[spec.key]
-            started = time.perf_counter()
-            last = fraction == max(eval_fractions)
-            evaluated = evaluation.evaluate_run(run.pipeline, output_dir / "data" / spec.scene, keep_views=[keep[spec.scene]] if last else [])
-            point = dict(run.timing(), fraction=fraction, eval_wall_s=time.perf_counter() - started, summary=evaluated["summary"])
-            point.update({k: v for k, v in evaluated.items() if k.startswith("summary_")})
-            results["runs"][spec.key]["curve"].append(point)
-            if last:
-                results["runs"][spec.key]["per_frame"] = evaluated["per_frame"]
-                _save_predictions(output_dir, spec, evaluated["predictions"])
-            _log(
-                f"{spec.key} step {run.step}: PSNR {evaluated['summary']['all']['psnr']:.2f} dB, "
-                f"train {run.train_wall_s:.0f} s wall / {run.train_cpu_s:.0f} s CPU"
-            )
-    for spec in specs:
-        results["runs"][spec.key]["checkpoint_config"] = str(runs[spec.key].save())
+            run = runs.get(spec.key)
+            if run is None or spec.key in failed:
+                continue
+            try:
+                _evaluate(run, spec, records[spec.key], data_dir, keep, fraction, fraction == last_fraction, output_dir)
+                if fraction == last_fraction:
+                    records[spec.key]["checkpoint_config"] = str(run.save())
+                    write_json_atomic(run_record_path(output_dir, spec.key),
+                                      {"fingerprint": run_fingerprint(preset, spec, seed), "result": records[spec.key]})
+                    _log(f"run {spec.key}: stored")
+                    del runs[spec.key]  # free its memory for the runs still training
+            except Exception as error:  # noqa: BLE001
+                failed[spec.key] = _failure(spec.key, f"evaluating at {fraction:g} of the budget", error)
 
-    for key in scene_keys:
-        _log(f"scene {key}: references")
-        results["references"][key] = references(output_dir / "data" / key)
-    return results
+    if references_needed:
+        _log(f"scene {scene_key}: references")
+        scene_record = {"spec": dataclasses.asdict(spec_scene), "generation": generation, "references": references(data_dir)}
+        write_json_atomic(scene_record_path(output_dir, scene_key), {"fingerprint": scene_fingerprint(preset, scene_key), "result": scene_record})
+    return failed
+
+
+def _evaluate(run: TrainingRun, spec: RunSpec, record: Dict, data_dir: Path, keep, fraction: float, last: bool, output_dir: Path) -> None:
+    started = time.perf_counter()
+    with own_random_state(run):  # whatever the evaluation draws comes from the run's own stream
+        evaluated = evaluation.evaluate_run(run.pipeline, data_dir, keep_views=[keep] if last else [])
+    point = dict(run.timing(), fraction=fraction, eval_wall_s=time.perf_counter() - started, summary=evaluated["summary"])
+    point.update({k: v for k, v in evaluated.items() if k.startswith("summary_")})
+    record["curve"].append(point)
+    if last:
+        record["per_frame"] = evaluated["per_frame"]
+        _save_predictions(output_dir, spec, evaluated["predictions"])
+    _log(
+        f"{spec.key} step {run.step}: PSNR {evaluated['summary']['all']['psnr']:.2f} dB, "
+        f"train {run.train_wall_s:.0f} s wall / {run.train_cpu_s:.0f} s CPU"
+    )
+
+
+def _failure(run_key: str, stage: str, error: BaseException) -> str:
+    """Log a run's traceback (the bench prints the log's tail) and return its one-line summary."""
+    _log(f"run {run_key}: FAILED while {stage}")
+    traceback.print_exc()
+    return f"{stage}: {type(error).__name__}: {error}"
+
+
+def run_scene_logged(log_path: str, *args, **kwargs) -> Dict[str, str]:
+    """``run_scene`` with its output (progress, tracebacks) appended to ``log_path`` (the Ray task)."""
+    with open(log_path, "a", buffering=1) as log, contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
+        try:
+            return run_scene(*args, **kwargs)
+        except BaseException:
+            traceback.print_exc()
+            raise
 
 
 def _save_predictions(output_dir: Path, spec: RunSpec, predictions) -> None:
     folder = output_dir / "predictions"
     folder.mkdir(parents=True, exist_ok=True)
     arrays = {f"{view}|{light}": image for (view, light), image in predictions.items()}
-    np.savez_compressed(folder / f"{spec.scene}__{spec.name}.npz", **arrays)
+    path = folder / f"{spec.scene}__{spec.name}.npz"
+    temporary = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
+    np.savez_compressed(temporary, **arrays)
+    os.replace(temporary, path)
 
 
 def references(data_dir: Path) -> Dict:
@@ -185,24 +286,6 @@ def references(data_dir: Path) -> Dict:
     return out
 
 
-def main(argv: List[str]) -> int:
-    plan_path, group = Path(argv[0]), int(argv[1])
-    plan = json.loads(plan_path.read_text())
-    preset = preset_from_json(plan["preset"])
-    output_dir = Path(plan["output_dir"])
-    scene_keys = plan["groups"][group]
-    out_path = output_dir / "work" / f"group_{group}.json"
-    try:
-        results = run_group(preset, scene_keys, output_dir, plan.get("regenerate", False), plan.get("seed", 42))
-    except Exception:  # noqa: BLE001 - reported to the parent through the log and exit status
-        traceback.print_exc()
-        return 1
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    out_path.write_text(json.dumps(results, default=_json_default))
-    _log(f"wrote {out_path}")
-    return 0
-
-
 def _json_default(value):
     if isinstance(value, (np.floating, np.integer)):
         return value.item()
@@ -212,6 +295,3 @@ def _json_default(value):
         return str(value)
     raise TypeError(f"not JSON serialisable: {type(value)}")
 
-
-if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))

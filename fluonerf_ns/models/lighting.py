@@ -34,6 +34,11 @@ def quantise_8bit(encoded: Tensor) -> Tensor:
     return torch.round(encoded.clamp(0, 1) * 255.0) / 255.0
 
 
+def viewer_rank() -> bool:
+    """Whether this process may show the viewer: nerfstudio starts it on rank 0 only under DDP."""
+    return not (torch.distributed.is_available() and torch.distributed.is_initialized()) or torch.distributed.get_rank() == 0
+
+
 class LightingMixin:
     """Mixed into a nerfstudio Model. Expects ``self.kwargs['metadata']['fluonerf']`` from the dataparser."""
 
@@ -62,10 +67,11 @@ class LightingMixin:
             from torchmetrics.image.lpip import LearnedPerceptualImagePatchSimilarity
 
             self.lpips = LearnedPerceptualImagePatchSimilarity(normalize=True)
-        from fluonerf_ns.viewer.panel import RelightingPanel
+        if viewer_rank():
+            from fluonerf_ns.viewer.panel import RelightingPanel
 
-        # nerfstudio's viewer finds this ViewerControl on the model and sets up the relighting panel
-        self.relighting_panel = RelightingPanel()
+            # nerfstudio's viewer finds this ViewerControl on the model and sets up the relighting panel
+            self.relighting_panel = RelightingPanel()
 
     def get_outputs_for_camera(self, camera, obb_box=None) -> Dict[str, Tensor]:
         """While the viewer's relighting panel is live, it answers cameras without a light (cached, recomposed)."""
