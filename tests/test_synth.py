@@ -343,3 +343,21 @@ def test_cli_parses_and_writes(tmp_path, capsys):
     assert not any(m["fluorescent"] for m in scene["scene"]["materials"])  # woodwork is purely reflective
     masks = cv2.imread(str(out / "ground_truth" / "views" / "test_v000_fluorescent_mask.png"), cv2.IMREAD_UNCHANGED)
     assert masks.max() == 0
+
+
+def test_generated_world_stays_z_up_through_nerfstudios_dataparser(display_dataset):
+    """Renders and the viewer's initial view of generated scenes stand upright: the world's +z stays +z."""
+    import torch
+
+    from fluonerf_ns.dataparsers.fluonerf_dataparser import FluoNeRFDataParserConfig
+
+    out, _ = display_dataset
+    outputs = FluoNeRFDataParserConfig(data=out).setup().get_dataparser_outputs("train")
+    rotation = outputs.dataparser_transform[:3, :3].double()
+    z = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
+    assert torch.allclose(rotation @ z, z, atol=1e-9)
+    # what nerfstudio's 'up' orientation would have done: tilt +z onto the cameras' mean up vector
+    meta = json.loads((out / "transforms.json").read_text())
+    ups = np.array([np.array(f["transform_matrix"])[:3, 1] for f in meta["frames"]])
+    mean_up = ups.mean(axis=0) / np.linalg.norm(ups.mean(axis=0))
+    assert np.degrees(np.arccos(mean_up[2])) > 5.0

@@ -396,6 +396,9 @@ def _write_transforms(
             "image_encoding": encoding,
             "viewing_light": viewing_light,
             "relight_lights": relight,
+            # the generated world is exactly z up: nerfstudio's default orientation ('up') would rotate the
+            # cameras' mean up vector onto +z, tilting the scene by the cameras' mean elevation
+            "orientation_override": "none",
             "frames": [
                 {
                     "file_path": f.file_path,
