@@ -29,6 +29,13 @@ def test_eval_setup_loads_a_fluonerf_checkpoint(tmp_path):
     outputs = pipeline.model.get_outputs_for_camera(pipeline.datamanager.eval_dataset.cameras[0:1])
     assert outputs["rgb"].shape == (8, 8, 3) and torch.isfinite(outputs["rgb"]).all()
 
+    # the same run's tensorboard events feed fluonerf-demo's progress bar: last step, time left, PSNR
+    from fluonerf_ns.scripts.demo import TrainingEvents
+
+    events = TrainingEvents(config_path.parent).update()
+    assert events.step == 9 and events.eta_s is not None and 0.0 <= events.eta_s < 60.0
+    assert events.psnr_db is not None and 0.0 < events.psnr_db < 60.0
+
 
 def test_allowlist_is_exactly_numpy_scalar_and_dtypes():
     import numpy as np

@@ -19,7 +19,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import List, Literal
+from typing import List, Literal, Optional
 
 import numpy as np
 import tyro
@@ -34,13 +34,64 @@ def _tool(name: str) -> str:
     return str(candidate) if candidate.exists() else name
 
 
-def _run(command: List[str], log: Path) -> None:
+def _run(command: List[str], log: Path, run_dir: Optional[Path] = None, iterations: int = 0) -> None:
+    """Run ``command`` with its output in ``log``; for ns-train (``run_dir``), show a progress bar meanwhile."""
     CONSOLE.print(f"[bold]$ {' '.join(command)}[/bold]  (log: {log})")
     with open(log, "w") as handle:
-        result = subprocess.run(command, stdout=handle, stderr=subprocess.STDOUT, env=dict(os.environ))
-    if result.returncode != 0:
+        process = subprocess.Popen(command, stdout=handle, stderr=subprocess.STDOUT, env=dict(os.environ))
+        if run_dir is not None:
+            _show_training_progress(process, run_dir, iterations)
+        returncode = process.wait()
+    if returncode != 0:
         tail = log.read_text()[-3000:]
-        raise SystemExit(f"command failed ({result.returncode}): {' '.join(command)}\n{tail}")
+        raise SystemExit(f"command failed ({returncode}): {' '.join(command)}\n{tail}")
+
+
+class TrainingEvents:
+    """Follows an ns-train run's tensorboard events file: the latest step, ETA and training-batch PSNR."""
+
+    def __init__(self, run_dir: Path) -> None:
+        self.run_dir = Path(run_dir)
+        self.loader = None
+        self.step = -1
+        self.eta_s: Optional[float] = None
+        self.psnr_db: Optional[float] = None
+
+    def update(self) -> "TrainingEvents":
+        if self.loader is None:
+            files = sorted(self.run_dir.glob("events.out.tfevents.*"))
+            if not files:
+                return self
+            from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
+
+            self.loader = EventFileLoader(str(files[-1]))
+        for event in self.loader.Load():  # reads on from where the last call stopped
+            for value in event.summary.value:
+                number = value.simple_value if value.HasField("simple_value") else (value.tensor.float_val[0] if value.tensor.float_val else None)
+                if number is None:
+                    continue
+                self.step = max(self.step, int(event.step))
+                if value.tag == "ETA (time)":
+                    self.eta_s = float(number)
+                elif value.tag == "Train Metrics Dict/psnr_linear":
+                    self.psnr_db = float(number)
+        return self
+
+
+def _show_training_progress(process: subprocess.Popen, run_dir: Path, iterations: int) -> None:
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    events = TrainingEvents(run_dir)
+    columns = (TextColumn("training"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[eta]}"),
+               TimeElapsedColumn(), TextColumn("{task.fields[psnr]}"))
+    with Progress(*columns, console=CONSOLE) as progress:
+        task = progress.add_task("training", total=iterations, eta="", psnr="")
+        while process.poll() is None:
+            time.sleep(1.0)
+            events.update()
+            eta = f"{events.eta_s / 60:.1f} min left" if events.eta_s is not None else ""
+            psnr = f"PSNR {events.psnr_db:.2f} dB (training rays, linear)" if events.psnr_db is not None else ""
+            progress.update(task, completed=events.step + 1, eta=eta, psnr=psnr)
 
 
 @dataclass
@@ -105,6 +156,8 @@ class Demo:
                 "--viewer.quit-on-train-completion", "True",
             ],
             self.output_dir / "train.log",
+            run_dir=runs / data_dir.name / self.method / "demo",
+            iterations=self.iterations,
         )
         train_seconds = time.perf_counter() - train_start
         config_path = runs / data_dir.name / self.method / "demo" / "config.yml"
