@@ -19,7 +19,7 @@ import sys
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import List, Literal, Optional, Union
+from typing import Dict, List, Literal, Optional, Union
 
 import tyro
 from typing_extensions import Annotated
@@ -53,7 +53,7 @@ class RelightOptions:
     """Options fluonerf-render adds to ns-render's."""
 
     light: List[str] = field(default_factory=list)
-    """Lights to render under, each its own output (one field evaluation per frame for all of them): a named light (D65, A, FL2, blackbody:3000, led:450[:12], 'display:Apple Studio Display:C'), a primary's name, a spectrum CSV (file.csv or file.csv:column), or comma-separated coefficients, one per primary (0.2,0.5,0.3). Prefix NAME= to name the output, suffix *F to scale the light's power (blackbody:3000*0.5)."""
+    """Lights to render under, each its own output (one field evaluation per frame for all of them; `--light A B` and `--light A --light B` are the same): a named light (D65, A, FL2, blackbody:3000, led:450[:12], 'display:Apple Studio Display:C'), a primary's name, a spectrum CSV (file.csv or file.csv:column), or comma-separated coefficients, one per primary (0.2,0.5,0.3). Prefix NAME= to name the output, suffix *F to scale the light's power (blackbody:3000*0.5)."""
     light_sweep: List[str] = field(default_factory=list)
     """Lights that change from the first frame to the last: led:380:700[:half width nm] (an LED's peak), blackbody:2000:9000 (a temperature), or LIGHT~LIGHT[~LIGHT...] through any lights, evenly spaced."""
     layout: Literal["separate", "side-by-side"] = "separate"
@@ -268,12 +268,12 @@ class RelitSpiral(RelightOptions, SpiralRender, _RelitMixin):
         if not self._relit_requested():
             return super().main()
         self._check_supported()
-        from nerfstudio.cameras.camera_paths import get_spiral_path
+        from fluonerf_ns.render.spiral import upright_spiral_path
 
         pipeline = _eval_setup(self.load_config, self.eval_num_rays_per_chunk, "test")
         steps = int(self.frame_rate * self.seconds)
         camera_start, _ = pipeline.datamanager.eval_dataloader.get_camera(image_idx=0)
-        camera_path = get_spiral_path(camera_start, steps=steps, radius=self.radius)
+        camera_path = upright_spiral_path(camera_start, steps=steps, radius=self.radius)  # nerfstudio's rolls
         tracks = self._tracks(pipeline.model, int(camera_path.size), None, Path.cwd())
         self._render(pipeline, camera_path, tracks, self.seconds)
 
@@ -285,9 +285,40 @@ Commands = Union[
 ]
 
 
+LIST_FLAGS = ("--light", "--light-sweep")
+
+
+def gather_repeated_flags(args: List[str], flags=LIST_FLAGS) -> List[str]:
+    """``--light D65 --light led:405`` as ``--light D65 led:405``: tyro keeps only the last of a repeated
+    list flag, silently, so every occurrence's values are gathered into the first one."""
+    tokens: List[str] = []
+    for arg in args:
+        name, equals, value = arg.partition("=")
+        tokens += [name, value] if equals and name in flags else [arg]
+    out: List[object] = []
+    gathered: Dict[str, List[str]] = {}
+    index = 0
+    while index < len(tokens):
+        token = tokens[index]
+        if token not in flags:
+            out.append(token)
+            index += 1
+            continue
+        end = index + 1
+        while end < len(tokens) and not tokens[end].startswith("--"):
+            end += 1
+        if token not in gathered:
+            gathered[token] = []
+            out += [token, gathered[token]]  # the list is filled by later occurrences too
+        gathered[token].extend(tokens[index + 1 : end])
+        index = end
+    return [t for item in out for t in (item if isinstance(item, list) else [item])]
+
+
 def entrypoint(args: Optional[List[str]] = None) -> None:
     """Entrypoint for ``fluonerf-render``."""
     tyro.extras.set_accent_color("bright_yellow")
+    args = gather_repeated_flags(sys.argv[1:] if args is None else list(args))
     # nerfstudio's camera code trips this torch deprecation on every frame; it says nothing about the render
     warnings.filterwarnings("ignore", message="Using a non-tuple sequence for multidimensional indexing")
     command = tyro.cli(Commands, args=args)
