@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import functools
+import random
 import socket
 
 import torch
@@ -31,6 +32,7 @@ def _pipeline(root):
     config.pipeline.datamanager.data = root
     config.pipeline.datamanager.train_num_rays_per_batch = 2 * RAYS_PER_RANK
     torch.manual_seed(0)
+    random.seed(0)  # nerfstudio's CacheDataloader orders the cached images with random.sample
     pipeline = config.pipeline.setup(device="cpu", test_mode="val", world_size=1, local_rank=0)
     for module in pipeline.model.modules():
         if hasattr(module, "train_stratified"):
@@ -110,13 +112,23 @@ def test_two_gloo_ranks_train_identically_and_as_one_process_on_the_union(tmp_pa
     for key in state0:  # identical, bit for bit: DDP averaged the same gradients on both ranks
         assert torch.equal(state0[key], state1[key]), key
 
-    pipeline = _pipeline(root)
-    initial = {k: v.detach().clone() for k, v in pipeline.model.state_dict().items()}
-    single = _train(pipeline, pipeline.model, _batches(pipeline))
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as the ranks: the same summation order in the hash grids' scatter-adds
+    try:
+        pipeline = _pipeline(root)
+        initial = {k: v.detach().clone() for k, v in pipeline.model.state_dict().items()}
+        single = _train(pipeline, pipeline.model, _batches(pipeline))
+    finally:
+        torch.set_num_threads(threads)
     moved = 0
     for key in single:
-        torch.testing.assert_close(state0[key], single[key], rtol=1e-5, atol=1e-6, msg=key)
-        moved += int(not torch.equal(single[key], initial[key]))
+        if single[key].numel() == 0:
+            continue
+        difference = (state0[key].double() - single[key].double()).abs().max().item()
+        step = (single[key].double() - initial[key].double()).abs().max().item()
+        # float noise of the gradient sums only: under 1e-4 of what the parameter moved (or 1e-9)
+        assert difference <= 1e-9 + 1e-4 * step, f"{key}: differs by {difference:.3g}, moved {step:.3g}"
+        moved += int(step > 0)
     # the comparison means something: the parameters moved, the heads included
     assert moved >= 10
     heads = [k for k in single if "primary_heads" in k]
