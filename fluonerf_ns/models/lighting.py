@@ -68,6 +68,11 @@ def refuse_unused_options(config, config_class, unused: Dict[str, str]) -> None:
             )
 
 
+def viewer_rank() -> bool:
+    """Whether this process may show the viewer: nerfstudio starts it on rank 0 only under DDP."""
+    return not (torch.distributed.is_available() and torch.distributed.is_initialized()) or torch.distributed.get_rank() == 0
+
+
 class LightingMixin:
     """Mixed into a nerfstudio Model. Expects ``self.kwargs['metadata']['fluonerf']`` from the dataparser."""
 
@@ -110,8 +115,8 @@ class LightingMixin:
             from torchmetrics.image.lpip import LearnedPerceptualImagePatchSimilarity
 
             self.lpips = LearnedPerceptualImagePatchSimilarity(normalize=True)
-        # nerfstudio's viewer finds this ViewerControl on the model and sets up the relighting panel
-        self.relighting_panel = RelightingPanel()
+        if viewer_rank():  # nerfstudio's viewer finds this ViewerControl on the model (rank 0 only under DDP)
+            self.relighting_panel = RelightingPanel()
 
     def get_extra_state(self) -> Dict[str, List[str]]:
         """Saved in checkpoints: the lights the model was trained with, compared on load."""
