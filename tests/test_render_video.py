@@ -205,7 +205,9 @@ def test_blackbody_keyframes_in_a_camera_path_sweep_colour_monotonically(trained
     assert [t["label"] for t in lights] == ["path"]
     assert [f["light"] for f in lights[0]["frames"]] == [f"blackbody {2000 + 875 * i} K" for i in range(8)]
     means = np.array([read_png(output.parent / "sweep" / f"{i:05d}.png").mean(axis=(0, 1)) for i in range(8)])
-    assert np.all(means > 5) and np.all(means < 250)
+    # displayed white-balanced to the viewing light, 2000 K is deep orange: its red may clip, the frame may not
+    assert np.all(means > 5) and np.all(means.mean(axis=1) < 250)
+    assert means[0, 0] > means[0, 1] > means[0, 2]
     ratio = means[:, 2] / means[:, 0]
     assert np.all(np.diff(ratio) > 0), f"blue/red should rise with temperature, got {ratio}"
     # and each frame is the composition of its own light
