@@ -411,6 +411,31 @@ def reference_patch(
     return ReferencePatch([r[0] for r in references], np.stack(values), np.stack(saturated), stats)
 
 
+def exposure_problem(stats: PatchStats, limits: CalibrationLimits) -> Optional[str]:
+    """Why a frame's patch cannot be calibrated at this exposure (saturated, too dark), or None."""
+    if stats.saturated_fraction > limits.max_saturated_fraction:
+        return (
+            f"patch saturated: {stats.saturated_fraction:.1%} of its pixels are clipped (max {limits.max_saturated_fraction:.1%}); "
+            "the light is too bright for this exposure"
+        )
+    if stats.level < limits.min_level:
+        return (
+            f"patch too dark: the brightest channel of its mean is {stats.level:.4f} of full scale (min {limits.min_level}); "
+            "the light is too dim for this exposure"
+        )
+    return None
+
+
+def residual_problem(residual: float, limits: CalibrationLimits) -> Optional[str]:
+    """Why a fit of the patch colour onto the references' colours is rejected (residual too large), or None."""
+    if residual > limits.max_residual:
+        return (
+            f"the patch colour is not a non-negative combination of the references' (residual {residual:.1%}, max "
+            f"{limits.max_residual:.1%}): is the patch purely reflective, and was the frame lit by the display only?"
+        )
+    return None
+
+
 def calibrate_samples(
     name: str,
     reference: ReferencePatch,
@@ -433,17 +458,8 @@ def calibrate_samples(
             f"only {stats.visible_fraction:.0%} of the patch is inside the frame (min {limits.min_visible_fraction:.0%})"
         )
         return light
-    if stats.saturated_fraction > limits.max_saturated_fraction:
-        light.excluded = (
-            f"patch saturated: {stats.saturated_fraction:.1%} of its pixels are clipped (max {limits.max_saturated_fraction:.1%}); "
-            "the light is too bright for this exposure"
-        )
-        return light
-    if stats.level < limits.min_level:
-        light.excluded = (
-            f"patch too dark: the brightest channel of its mean is {stats.level:.4f} of full scale (min {limits.min_level}); "
-            "the light is too dim for this exposure"
-        )
+    light.excluded = exposure_problem(stats, limits)
+    if light.excluded:
         return light
     use = inside & ~frame_saturated & ~np.any(reference.saturated, axis=0)
     if use.sum() == 0:
@@ -462,11 +478,7 @@ def calibrate_samples(
             light.warnings.append(
                 f"the patch's pixels do not follow the fit ({light.inconsistency:.0%} RMS): occluded, misplaced or not purely reflective?"
             )
-    if residual > limits.max_residual:
-        light.excluded = (
-            f"the patch colour is not a non-negative combination of the references' (residual {residual:.1%}, max "
-            f"{limits.max_residual:.1%}): is the patch purely reflective, and was the frame lit by the display only?"
-        )
+    light.excluded = residual_problem(residual, limits)
     return light
 
 
@@ -505,17 +517,8 @@ def calibrate_with_mask(
     if len(values) == 0:
         light.excluded = "its patch mask is empty"
         return light
-    if stats.saturated_fraction > limits.max_saturated_fraction:
-        light.excluded = (
-            f"patch saturated: {stats.saturated_fraction:.1%} of its pixels are clipped (max {limits.max_saturated_fraction:.1%}); "
-            "the light is too bright for this exposure"
-        )
-        return light
-    if stats.level < limits.min_level:
-        light.excluded = (
-            f"patch too dark: the brightest channel of its mean is {stats.level:.4f} of full scale (min {limits.min_level}); "
-            "the light is too dim for this exposure"
-        )
+    light.excluded = exposure_problem(stats, limits)
+    if light.excluded:
         return light
     reference_means = np.stack(
         [reference.values[i][~reference.saturated[i]].mean(axis=0) for i in range(len(reference.names))]
@@ -523,11 +526,7 @@ def calibrate_with_mask(
     coefficients, residual = solve_coefficients(reference_means, values[~saturated].mean(axis=0))
     light.coefficients = [float(c) for c in coefficients]
     light.residual = residual
-    if residual > limits.max_residual:
-        light.excluded = (
-            f"the patch colour is not a non-negative combination of the references' (residual {residual:.1%}, max "
-            f"{limits.max_residual:.1%}): is the patch purely reflective, and was the frame lit by the display only?"
-        )
+    light.excluded = residual_problem(residual, limits)
     return light
 
 
