@@ -57,8 +57,8 @@ class RelightOptions:
     """Lights that change from the first frame to the last: led:380:700[:half width nm] (an LED's peak), blackbody:2000:9000 (a temperature), or LIGHT~LIGHT[~LIGHT...] through any lights, evenly spaced."""
     layout: Literal["separate", "side-by-side"] = "separate"
     """With several lights: one output per light (<output>_<light>), or one output with the lights side by side."""
-    light_normalization: Literal["none", "sum", "white"] = "none"
-    """Scale every frame's light to the viewing light's power: 'sum' of coefficients, or 'white': the camera's summed response to a white reflector (keeps a sweep's brightness steady). 'none': lights as given."""
+    light_normalization: Literal["none", "radiant", "sum", "white"] = "none"
+    """Scale every frame's light to the viewing light's power: 'radiant' (the radiant power of the light the primaries make: the viewer's "same power", same pixels as the viewer), 'sum' of coefficients, or 'white': the camera's summed response to a white reflector (keeps a sweep's apparent brightness steady). 'none': lights as given."""
     exposure: float = 1.0
     """Linear gain on the relit images before display encoding (on top of the model's display_exposure)."""
     display: Optional[Literal["srgb", "camera"]] = None

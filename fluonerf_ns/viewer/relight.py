@@ -39,6 +39,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from fluonerf_ns.lights.power import SAME_POWER, light_power, primary_powers, same_power_scale
 from fluonerf_ns.spectra.camera import DEFAULT_CAMERA, camera_response, camera_sensitivities
 from fluonerf_ns.spectra.fitting import LightFit, LightFitConfig, fit_light
 from fluonerf_ns.spectra.grid import WAVELENGTHS_NM
@@ -98,7 +99,8 @@ class LightChoice:
     intensity: float = 1.0
     """Factor on the light (not on hand-set weights)."""
     same_power: bool = True
-    """Scale the light so that its fit onto the primaries has the radiant power of the white light."""
+    """Scale the light so that its fit onto the primaries has the radiant power of the white light
+    (``fluonerf_ns.lights.power``, the meaning ``fluonerf-render --light-normalization radiant`` shares)."""
     manual_weights: Tuple[float, ...] = ()
 
 
@@ -156,8 +158,8 @@ class Relighter:
             name: np.asarray(c, np.float64).reshape(self.num_primaries) for name, c in (test_lights or {}).items()
         }
         # radiant power of each primary (sum over the grid); unit power without spectra
-        self.primary_power = np.ones(self.num_primaries) if self.spectra is None else self.spectra.sum(axis=1)
-        self.white_power = float(self.white @ self.primary_power)
+        self.primary_power = primary_powers(self.spectra, self.num_primaries)
+        self.white_power = light_power(self.white, SAME_POWER, self.spectra)
         # camera RGB of a white reflector under each primary, [C, 3]
         self.white_reflector = None
         if self.spectra is not None:
@@ -234,10 +236,8 @@ class Relighter:
             raise ValueError(f"unknown light source {choice.source!r}")
         scale = float(choice.intensity)
         if choice.same_power and choice.source != SOURCE_WHITE:
-            power = float(raw @ self.primary_power)
-            if power > 0 and self.white_power > 0:
-                scale *= self.white_power / power
-            elif not np.any(raw):
+            scale *= same_power_scale(raw, self.white, self.spectra, SAME_POWER)
+            if not np.any(raw):
                 notes.append("the primaries cannot make any of this light: all coefficients are 0")
         elif target is not None and not np.any(raw):
             notes.append("the primaries cannot make any of this light: all coefficients are 0")
