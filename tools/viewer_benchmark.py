@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import statistics
 import time
 from pathlib import Path
@@ -29,25 +28,7 @@ from typing import Dict, List, Optional, Sequence
 import numpy as np
 import torch
 
-
-def viewer_image_size(max_res: int, aspect: float) -> tuple:
-    """(height, width) nerfstudio's viewer renders at its high resolution for a view of ``aspect``."""
-    height, width = max_res, int(max_res * aspect)
-    if width > max_res:
-        width, height = max_res, int(max_res / aspect)
-    return height, width
-
-
-def viewer_camera(train_cameras, max_res: int, aspect: float, index: int = 0):
-    """A camera like the viewer's: a training camera's pose and vertical field of view, no light metadata."""
-    from nerfstudio.cameras.cameras import CameraType
-    from nerfstudio.viewer.utils import CameraState, get_camera
-
-    camera = train_cameras[index : index + 1]
-    fov = 2.0 * math.atan(float(camera.height[0, 0]) / (2.0 * float(camera.fy[0, 0])))
-    height, width = viewer_image_size(max_res, aspect)
-    state = CameraState(fov=fov, aspect=aspect, c2w=camera.camera_to_worlds[0].double(), camera_type=CameraType.PERSPECTIVE)
-    return get_camera(state, height, width)
+from fluonerf_ns.bench.costs import viewer_camera, viewer_image_size  # noqa: F401  (one home, also fluonerf-costs')
 
 
 def _sync(device: torch.device) -> None:
