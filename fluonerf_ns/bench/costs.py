@@ -116,6 +116,12 @@ def summarise(measured: Dict, num_lights: int) -> Dict[str, float]:
     return out
 
 
+def _say(message: str) -> None:
+    from nerfstudio.utils.rich_utils import CONSOLE
+
+    CONSOLE.log(f"fluonerf-costs: {message}")
+
+
 def _row(what: str, wall: float, cpu: float, unit: str, note: str = "") -> str:
     return f"| {what} | {wall:.4g} | {cpu:.4g} | {unit} | {note} |"
 
@@ -181,8 +187,9 @@ class CostsCommand:
     """Renders of the eval view (median)."""
     num_lights: int = 8
     """K, the lights composed from one field evaluation."""
-    viewer_max_res: int = 512
-    """The viewer's "Max res" (longer image side) of the viewer measurement."""
+    viewer_max_res: Optional[int] = None
+    """The viewer's "Max res" (longer image side) of the viewer measurement (default: 512, nerfstudio's,
+    on a GPU; on CPU the panel's cap, ``viewer.panel.CPU_MAX_RES``)."""
     viewer_aspect: float = 4.0 / 3.0
     """Width / height of the browser's view."""
     light_repeats: int = 5
@@ -191,8 +198,9 @@ class CostsCommand:
     """tests/test_viewer_browser.py's report: its browser latency split is shown when the file exists."""
     device: Literal["cpu", "cuda"] = "cpu"
     """Where to train and render."""
-    threads: int = 0
-    """torch CPU threads (0: torch's default)."""
+    threads: int = 1
+    """torch CPU threads (0: torch's default). One, as the bench's workers: on a loaded 2-core machine two
+    threads per process ran several times slower per iteration."""
     seed: int = 0
     """Seed of the scenes and of the runs."""
 
@@ -200,6 +208,13 @@ class CostsCommand:
         warnings.filterwarnings("ignore", message="Using a non-tuple sequence for multidimensional indexing")
         result = self.run()
         print(self.report(result))
+
+    def max_res(self) -> int:
+        from fluonerf_ns.viewer.panel import CPU_MAX_RES
+
+        if self.viewer_max_res is not None:
+            return self.viewer_max_res
+        return CPU_MAX_RES if self.device == "cpu" else 512
 
     def report(self, result: Dict) -> str:
         m = result["machine"]
@@ -311,7 +326,7 @@ class CostsCommand:
         panel = model.relighting_panel
         panel.attach(model)
         cameras = pipeline.datamanager.train_dataparser_outputs.cameras
-        camera = viewer_camera(cameras, self.viewer_max_res, self.viewer_aspect).to(model.device)
+        camera = viewer_camera(cameras, self.max_res(), self.viewer_aspect).to(model.device)
         clocks = {key: Clock() for key in ("full_render", "fit", "recompose", "encode", "light_change")}
         with torch.no_grad():
             model.get_outputs_for_camera(viewer_camera(cameras, 32, self.viewer_aspect).to(model.device))  # warm-up
@@ -356,10 +371,14 @@ class CostsCommand:
         load_before = os.getloadavg()
         wall, cpu = time.perf_counter(), time.process_time()
         budget = self.warmup_iterations * 2 + self.iterations * 2 + 1
+        _say("scenes and pipelines")
         runs = self._runs(budget)
+        _say(f"training, {4 * (self.warmup_iterations + self.iterations)} iterations in all")
         measured: Dict = {"rays_per_batch": self.rays_per_batch, "training": self._training(runs)}
         stage = runs["lightstage"].pipeline
+        _say("rendering and composing")
         measured["render"], measured["compose"] = self._render(stage)
+        _say(f"the viewer's light change at max res {self.max_res()}")
         measured["viewer"] = self._viewer(stage)
         browser = None
         if self.viewer_report.is_file():
