@@ -116,6 +116,15 @@ def summarise(measured: Dict, num_lights: int) -> Dict[str, float]:
     return out
 
 
+def _cpu_name() -> str:
+    cpuinfo = Path("/proc/cpuinfo")
+    if cpuinfo.is_file():
+        for line in cpuinfo.read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    return platform.processor() or platform.machine()
+
+
 def _say(message: str) -> None:
     from nerfstudio.utils.rich_utils import CONSOLE
 
@@ -167,7 +176,7 @@ class CostsCommand:
 
     output_dir: Path = Path("outputs/costs")
     """Where the generated scenes, the runs' configs and costs.json go."""
-    scene: Literal["pumpkin", "cube_ball", "woodwork"] = "pumpkin"
+    scene: Literal["pumpkin", "cube-and-ball", "woodwork", "brighteners"] = "pumpkin"
     """The scene, generated under both rigs."""
     resolution: int = 64
     """Image side of the generated scenes (pixels)."""
@@ -177,11 +186,11 @@ class CostsCommand:
     """The method whose costs are measured."""
     rays_per_batch: int = 1024
     """Rays per training batch (the same for both rigs)."""
-    warmup_iterations: int = 3
+    warmup_iterations: int = 2
     """Untimed iterations per setting before the timed ones."""
-    iterations: int = 30
+    iterations: int = 20
     """Timed iterations per setting (median reported)."""
-    slice_iterations: int = 10
+    slice_iterations: int = 5
     """The settings take turns every this many iterations."""
     render_repeats: int = 3
     """Renders of the eval view (median)."""
@@ -387,7 +396,7 @@ class CostsCommand:
         result = {
             "settings": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(self).items()},
             "machine": {
-                "device": torch.cuda.get_device_name() if self.device == "cuda" else platform.processor() or platform.machine(),
+                "device": torch.cuda.get_device_name() if self.device == "cuda" else _cpu_name(),
                 "cpu_count": os.cpu_count(),
                 "torch_threads": torch.get_num_threads(),
                 "load_before": list(load_before),
