@@ -42,7 +42,8 @@ def test_eval_setup_loads_a_fluonerf_checkpoint(tmp_path, monkeypatch):
     from fluonerf_ns.scripts.demo import TrainingEvents
 
     events = TrainingEvents(config_path.parent).update()
-    assert events.step == 9 and events.eta_s is not None and 0.0 <= events.eta_s < 60.0
+    # the last step's scalars (9), and on some runs one more write-out labelled with the iteration count (10)
+    assert events.step in (9, 10) and events.eta_s is not None and 0.0 <= events.eta_s < 60.0
     assert events.psnr_db is not None and 0.0 < events.psnr_db < 60.0
 
 

@@ -70,7 +70,7 @@ def _train(pipeline, forward, batches):
         loss_dict = model.get_loss_dict(outputs, batch, model.get_metrics_dict(outputs, batch))
         functools.reduce(torch.add, loss_dict.values()).backward()
         optimizer.step()
-    return {k: v.detach().clone() for k, v in model.state_dict().items()}
+    return {k: v.detach().clone() for k, v in model.state_dict().items() if torch.is_tensor(v)}  # not the saved lights (_extra_state)
 
 
 def _rank(rank, world_size, port, root, out):

@@ -171,7 +171,10 @@ def test_both_model_configs_share_the_lighting_options():
     from fluonerf_ns.models.lighting import LightingModelConfig
 
     shared = {f.name for f in dataclasses.fields(LightingModelConfig)}
-    assert shared == {"background_color", "skip_inactive_heads", "display_exposure", "rgb_loss_space", "relight_lights", "compute_lpips"}
+    assert shared == {
+        "background_color", "skip_inactive_heads", "display_exposure", "rgb_loss_space", "relight_lights", "compute_lpips",
+        "display_transform",
+    }
     for config in (fluonerf_cpu_config, fluonerf_vanilla_config):
         assert isinstance(config.pipeline.model, LightingModelConfig)
     # the paper's network keeps its own default background

@@ -72,11 +72,14 @@ def ffmpeg_env(monkeypatch):
     return ffmpeg_bin_dir()
 
 
-def spiral(pipeline, steps: int, radius: float = 0.1):
+def spiral(pipeline, steps: int, radius: float = 0.1, upright: bool = False):
+    """nerfstudio's spiral (what plain ns-render renders) or fluonerf-render's upright one (what it renders with lights)."""
     from nerfstudio.cameras.camera_paths import get_spiral_path
 
+    from fluonerf_ns.render.spiral import upright_spiral_path
+
     camera, _ = pipeline.datamanager.eval_dataloader.get_camera(image_idx=0)
-    return get_spiral_path(camera, steps=steps, radius=radius)
+    return (upright_spiral_path if upright else get_spiral_path)(camera, steps=steps, radius=radius)
 
 
 def fitted(pipeline, name: str) -> np.ndarray:
@@ -169,7 +172,7 @@ def test_fluonerf_render_cli_writes_decodable_mp4s_per_light(trained, pipeline, 
         "--light", "D65", "warm=A", "--exposure", str(EXPOSURE), "--timing",
     ])
     assert "timing: 2 light(s)" in capsys.readouterr().out
-    cameras = spiral(pipeline, steps=4)
+    cameras = spiral(pipeline, steps=4, upright=True)
     for name, label in (("D65", "D65"), ("A", "warm")):
         frames, fps = read_video(output.with_name(f"orbit_{label}.mp4"))
         assert frames.shape == (4, SIZE, SIZE, 3) and fps == 4.0

@@ -91,7 +91,7 @@ def _show_training_progress(process: subprocess.Popen, run_dir: Path, iterations
             events.update()
             eta = f"{events.eta_s / 60:.1f} min left" if events.eta_s is not None else ""
             psnr = f"PSNR {events.psnr_db:.2f} dB (training rays, linear)" if events.psnr_db is not None else ""
-            progress.update(task, completed=events.step + 1, eta=eta, psnr=psnr)
+            progress.update(task, completed=min(events.step + 1, iterations), eta=eta, psnr=psnr)
 
 
 @dataclass
