@@ -116,7 +116,7 @@ def test_two_gloo_ranks_train_identically_and_as_one_process_on_the_union(tmp_pa
     torch.set_num_threads(1)  # as the ranks: the same summation order in the hash grids' scatter-adds
     try:
         pipeline = _pipeline(root)
-        initial = {k: v.detach().clone() for k, v in pipeline.model.state_dict().items()}
+        initial = {k: v.detach().clone() for k, v in pipeline.model.state_dict().items() if torch.is_tensor(v)}
         single = _train(pipeline, pipeline.model, _batches(pipeline))
     finally:
         torch.set_num_threads(threads)
