@@ -7,13 +7,12 @@ import json
 import os
 import re
 import subprocess
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-from fluonerf_ns.data.light_spec import FluoNeRFDataError
+from fluonerf_ns.lights.errors import FluoNeRFDataError
 from fluonerf_ns.dataparsers.fluonerf_dataparser import FluoNeRFDataParserConfig, parse_lights
 from tests.tiny_dataset import write_tiny_dataset
 from tests.trained_model import NS_TRAIN

@@ -19,7 +19,7 @@ from fluonerf_ns.data.image_io import write_linear_png16
 from fluonerf_ns.materials import gaussian_fluorophore, reflective_material
 from fluonerf_ns.method_configs.baseline_configs import rgbnerf_cpu_config, rgbnerf_vanilla_config, wnerf_cpu_config
 from fluonerf_ns.models.lighting import PRIMARY_STACK
-from fluonerf_ns.models.superposition import compose
+from fluonerf_ns.lights.compose import compose
 from fluonerf_ns.spectra.camera import camera_sensitivities
 from fluonerf_ns.spectra.grid import WAVELENGTHS_NM
 from fluonerf_ns.spectra.lights import display_light, named_light, single_led, write_spectra_csv

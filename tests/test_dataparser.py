@@ -2,16 +2,12 @@
 
 from __future__ import annotations
 
-import re
-import shutil
 
 import numpy as np
 import pytest
 
-from fluonerf_ns.data.image_io import write_linear_png16
-from fluonerf_ns.data.light_spec import FluoNeRFDataError
+from fluonerf_ns.lights.errors import FluoNeRFDataError
 from fluonerf_ns.dataparsers.fluonerf_dataparser import COEFFS_KEY, FluoNeRFDataParserConfig
-from fluonerf_ns.spectra.lights import display_light
 from tests.tiny_dataset import write_tiny_dataset
 
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from fluonerf_ns.data.image_io import linear_to_srgb
+from fluonerf_ns.spectra.srgb import linear_to_srgb
 from fluonerf_ns.spectra.camera import camera_response, camera_sensitivities
 from fluonerf_ns.spectra.display_transform import DisplayTransform, DisplayTransformConfig
 from fluonerf_ns.spectra.grid import sd_to_grid

@@ -4,12 +4,12 @@ autocast."""
 
 from __future__ import annotations
 
-import os
 
 import pytest
 import torch
 
-from fluonerf_ns.models.superposition import compose, render_primaries
+from fluonerf_ns.lights.compose import compose
+from fluonerf_ns.models.superposition import render_primaries
 from tests.tiny_dataset import write_tiny_dataset
 from tests.trained_model import train_with_ns_train
 

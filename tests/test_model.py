@@ -10,7 +10,7 @@ import torch
 
 from fluonerf_ns.dataparsers.fluonerf_dataparser import COEFFS_KEY
 from fluonerf_ns.method_configs.fluonerf_configs import fluonerf_cpu_config, fluonerf_vanilla_config
-from fluonerf_ns.models.superposition import compose
+from fluonerf_ns.lights.compose import compose
 from tests.tiny_dataset import write_tiny_dataset
 
 

@@ -351,7 +351,7 @@ def test_sixteen_bit_png_tiff_and_srgb_are_read_as_linear(tmp_path):
     assert cv2.imwrite(str(tmp_path / "b.tif"), tiff[..., ::-1])
     image, _ = read_capture(tmp_path / "b.tif", "linear")
     np.testing.assert_allclose(image, linear, atol=1 / 65535)
-    from fluonerf_ns.data.image_io import linear_to_srgb
+    from fluonerf_ns.spectra.srgb import linear_to_srgb
 
     assert cv2.imwrite(str(tmp_path / "c.png"), np.round(linear_to_srgb(linear) * 255).astype(np.uint8)[..., ::-1])
     image, _ = read_capture(tmp_path / "c.png", "srgb")
@@ -402,7 +402,7 @@ def test_camera_raw_is_demosaiced_linearly(tmp_path, monkeypatch):
 
 
 def test_superposition_check_tells_linear_from_srgb():
-    from fluonerf_ns.data.image_io import linear_to_srgb
+    from fluonerf_ns.spectra.srgb import linear_to_srgb
 
     rng = np.random.default_rng(10)
     texture = rng.uniform(0.2, 1.0, size=(40, 40, 1))

@@ -20,8 +20,11 @@ from fluonerf_ns.render.light_keyframes import (
 )
 from fluonerf_ns.render.light_power import normalize, white_response
 from fluonerf_ns.render.light_tracks import constant_track, make_track, unique_labels
-from fluonerf_ns.render.lights import LightContext, LightSpecError, fit_coeffs, parse_light
-from fluonerf_ns.render.trajectory import compose_frame, draw_label, output_paths, to_uint8
+from fluonerf_ns.lights.context import LightContext
+from fluonerf_ns.lights.errors import LightSpecError
+from fluonerf_ns.lights.spec import fit_coeffs, parse_light
+from fluonerf_ns.lights.compose import compose
+from fluonerf_ns.render.trajectory import draw_label, output_paths, to_uint8
 from fluonerf_ns.spectra.fitting import fit_light
 from fluonerf_ns.spectra.lights import blackbody, display_light, named_light, single_led, write_spectra_csv
 
@@ -221,7 +224,7 @@ def test_compose_and_encode_helpers():
     primaries = torch.rand(4, 5, 3, 3)
     coeffs = torch.tensor([0.2, 1.5, 0.0])
     expected = sum(coeffs[c] * primaries[:, :, c] for c in range(3))
-    assert torch.allclose(compose_frame(primaries, coeffs), expected, atol=1e-6)
+    assert torch.allclose(compose(primaries, coeffs), expected, atol=1e-6)
     values = np.array([-0.1, 0.0, 0.5 / 255, 1.5 / 255, 0.5, 1.0, 2.0])
     assert to_uint8(values).tolist() == [0, 0, 1, 2, 128, 255, 255]
     image = np.full((40, 60, 3), 90, np.uint8)

@@ -106,7 +106,8 @@ def read_png(path: Path) -> np.ndarray:
 
 def test_two_lights_equal_the_weighted_primaries(pipeline, tmp_path):
     from fluonerf_ns.render.light_tracks import constant_track
-    from fluonerf_ns.render.lights import LightContext, parse_light
+    from fluonerf_ns.lights.context import LightContext
+    from fluonerf_ns.lights.spec import parse_light
     from fluonerf_ns.render.trajectory import render_relit_trajectory
 
     model = pipeline.model
@@ -145,7 +146,8 @@ def test_two_lights_equal_the_weighted_primaries(pipeline, tmp_path):
 
 def test_side_by_side_and_labels(pipeline, tmp_path):
     from fluonerf_ns.render.light_tracks import constant_track
-    from fluonerf_ns.render.lights import LightContext, parse_light
+    from fluonerf_ns.lights.context import LightContext
+    from fluonerf_ns.lights.spec import parse_light
     from fluonerf_ns.render.trajectory import render_relit_trajectory
 
     context = LightContext.from_model(pipeline.model)
@@ -268,7 +270,7 @@ def test_plain_ns_render_camera_path_and_interpolate_write_videos(trained, tmp_p
 
 def test_model_without_primary_spectra_takes_only_coefficient_lights(pipeline, monkeypatch, tmp_path):
     from fluonerf_ns.render.cli import RelitSpiral
-    from fluonerf_ns.render.lights import LightSpecError
+    from fluonerf_ns.lights.errors import LightSpecError
 
     monkeypatch.setattr(pipeline.model, "primary_spectra", None)
     command = RelitSpiral(load_config=tmp_path / "unused.yml", light=["D65"])

@@ -9,10 +9,12 @@ import numpy as np
 import pytest
 
 from fluonerf_ns.render.light_tracks import make_track
-from fluonerf_ns.render.lights import LightContext, parse_light
+from fluonerf_ns.lights.context import LightContext
+from fluonerf_ns.lights.spec import parse_light
 from fluonerf_ns.render.trajectory import render_relit_trajectory, to_uint8
 from fluonerf_ns.viewer.panel import RelightingPanel
-from fluonerf_ns.viewer.relight import SOURCE_BLACKBODY, VIEW_RGB
+from fluonerf_ns.viewer.relight import SOURCE_BLACKBODY
+from fluonerf_ns.viewer.views import VIEW_RGB
 from tests.test_model import make_pipeline
 from tests.tiny_dataset import write_tiny_dataset
 

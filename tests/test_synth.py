@@ -11,13 +11,13 @@ import pytest
 import scipy.optimize
 import trimesh
 
-from fluonerf_ns.materials import gaussian_fluorophore, material_from_bfc, reflective_material
+from fluonerf_ns.materials import material_from_bfc, reflective_material
 from fluonerf_ns.spectra.camera import camera_sensitivities
 from fluonerf_ns.spectra.grid import WAVELENGTHS_NM
 from fluonerf_ns.spectra.lights import named_light, read_spectra_csv
 from fluonerf_ns.synth import SynthConfig, SynthSetup, generate
 from fluonerf_ns.synth.cameras import make_camera
-from fluonerf_ns.synth.contact_sheet import srgb_encode
+from fluonerf_ns.spectra.srgb import linear_to_srgb
 from fluonerf_ns.synth.render import SceneRaycaster, render_view
 from fluonerf_ns.synth.rigs import EmitterSet, display_rig
 from fluonerf_ns.synth.scenes import SCENE_NAMES, MaterialLibrary, build_scene, flat_patch_scene
@@ -305,7 +305,7 @@ def test_lightstage_dataset_and_srgb(tmp_path):
         image = _read_png(out / path)
         assert image.dtype == np.uint8
         truth = np.load(out / "ground_truth" / f"{Path(path).stem}.npy")
-        assert np.abs(image / 255.0 - srgb_encode(truth)).max() <= 0.5 / 255 + 1e-6
+        assert np.abs(image / 255.0 - linear_to_srgb(truth)).max() <= 0.5 / 255 + 1e-6
     # a single bulb is another spatial distribution: not a rescaling of the stage's image
     d65_stage = np.load(out / "ground_truth" / "test_v000_D65.npy")
     d65_bulb = np.load(out / "ground_truth" / "test_v000_D65_at_bulb.npy")

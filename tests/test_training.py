@@ -21,7 +21,7 @@ import torch
 from fluonerf_ns.dataparsers.fluonerf_dataparser import COEFFS_KEY
 from fluonerf_ns.eval.evaluate import evaluate_pipeline
 from fluonerf_ns.synth import SynthConfig, generate
-from tests.trained_model import ns_train_command, ns_train_env, run_config_path, train_with_ns_train
+from tests.trained_model import ns_train_command, ns_train_env, train_with_ns_train
 
 ITERATIONS = 200
 RAYS = 128

@@ -9,24 +9,21 @@ import pytest
 import torch
 
 from fluonerf_ns.dataparsers.fluonerf_dataparser import COEFFS_KEY
-from fluonerf_ns.models.superposition import compose
+from fluonerf_ns.lights.compose import compose
 from fluonerf_ns.spectra.lights import display_light
 from fluonerf_ns.viewer.panel import CPU_MAX_RES, DISPLAY_OPTIONS, LABEL_DISPLAY, RelightingPanel
+from fluonerf_ns.viewer.cache import camera_key
 from fluonerf_ns.viewer.relight import (
     SOURCE_BLACKBODY,
     SOURCE_LED,
     SOURCE_MANUAL,
     SOURCE_WHITE,
-    VIEW_FLUORESCENCE,
-    VIEW_RGB,
-    VIEW_WHITE,
-    VIEW_WHITE_BALANCED,
     LightChoice,
     Relighter,
-    camera_key,
     compose_views,
     weight_slider_max,
 )
+from fluonerf_ns.viewer.views import VIEW_FLUORESCENCE, VIEW_RGB, VIEW_WHITE, VIEW_WHITE_BALANCED
 from tests.test_model import make_pipeline
 from tests.tiny_dataset import write_tiny_dataset
 

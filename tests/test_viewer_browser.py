@@ -30,7 +30,8 @@ from typing import Dict, Iterator, List, Optional, Sequence, Tuple
 import numpy as np
 import pytest
 
-from fluonerf_ns.data.image_io import linear_to_srgb, srgb_to_linear, write_linear_png16
+from fluonerf_ns.data.image_io import write_linear_png16
+from fluonerf_ns.spectra.srgb import linear_to_srgb, srgb_to_linear
 from fluonerf_ns.spectra.camera import camera_response, camera_sensitivities
 from fluonerf_ns.spectra.lights import display_light
 from fluonerf_ns.viewer.panel import CPU_MAX_RES, LABEL_PEAK, LABEL_SOURCE, LABEL_TEMPERATURE, weight_label

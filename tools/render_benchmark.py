@@ -45,7 +45,8 @@ class Benchmark:
 
         from fluonerf_ns.dataparsers.fluonerf_dataparser import COEFFS_KEY
         from fluonerf_ns.render.light_tracks import constant_track, unique_labels
-        from fluonerf_ns.render.lights import LightContext, parse_light
+        from fluonerf_ns.lights.context import LightContext
+        from fluonerf_ns.lights.spec import parse_light
         from fluonerf_ns.render.trajectory import render_relit_trajectory
 
         _, pipeline, _, _ = eval_setup(self.load_config, test_mode="test")

@@ -30,16 +30,10 @@ import numpy as np
 
 from nerfstudio.utils.rich_utils import CONSOLE
 
-from fluonerf_ns.data.light_spec import (
-    FluoNeRFDataError,
-    light_spectrum,
-    load_primary_spectra,
-    resolve_light,
-    support_range_nm,
-    where,
-)
+from fluonerf_ns.lights.context import LightContext, load_primary_spectra
+from fluonerf_ns.lights.errors import FluoNeRFDataError, where
+from fluonerf_ns.lights.spec import light_spectrum, parse_light
 from fluonerf_ns.spectra.camera import DEFAULT_CAMERA, camera_response, camera_sensitivities
-from fluonerf_ns.spectra.lights import UnknownLightError, named_light
 
 CHANNELS = ("R", "G", "B")
 
@@ -78,18 +72,9 @@ def frame_spectrum(
     light: Any, primaries: Sequence[str], primary_spectra: Optional[np.ndarray], data_dir: Path, context: str
 ) -> np.ndarray:
     """The spectrum of any light entry of docs/data_format.md (coefficients need ``primary_spectra``)."""
-    if isinstance(light, dict):
-        required = support_range_nm(primary_spectra) if primary_spectra is not None else None
-        return light_spectrum(light, data_dir, context, required)
-    if isinstance(light, (str, list, tuple)):
-        coeffs, _ = resolve_light(light, primaries, None, data_dir, context)
-        if primary_spectra is None:
-            raise FluoNeRFDataError(
-                f"{context}: white balance needs the spectrum of every light; give the top-level 'primary_spectra' "
-                "or the light as {'spectrum': ...} / {'illuminant': ...}"
-            )
-        return coeffs @ primary_spectra
-    raise FluoNeRFDataError(f"{context}: expected coefficients, a primary's name or a spectrum object, got {light!r}")
+    lights = LightContext(tuple(primaries), primary_spectra)
+    parsed = parse_light(light, lights, data_dir, context, grammar="dataset", needs_fit=False)
+    return light_spectrum(parsed, lights, context)
 
 
 def translate_to_channel_primaries(
@@ -109,7 +94,7 @@ def translate_to_channel_primaries(
     primaries = meta.get("primaries")
     context = where(transforms_file, None, "primaries")
     if not isinstance(primaries, list) or not primaries or not all(isinstance(p, str) and p for p in primaries):
-        raise FluoNeRFDataError(f"{context}: expected a non-empty list of primary light names, got {primaries!r}")
+        raise FluoNeRFDataError.at(context, f"expected a non-empty list of primary light names, got {primaries!r}")
     primary_spectra = load_primary_spectra(meta, primaries, data_dir, transforms_file)
     camera_name, camera_source = dataset_camera(meta, data_dir, camera)
     if camera_source.startswith("default"):
@@ -117,17 +102,17 @@ def translate_to_channel_primaries(
     try:
         sensitivities = camera_sensitivities(camera_name)
     except ValueError as error:
-        raise FluoNeRFDataError(f"{transforms_file}: camera of the white balance: {error}") from None
+        raise FluoNeRFDataError.at(transforms_file, f"camera of the white balance: {error}") from None
 
     frames = meta.get("frames")
     if not isinstance(frames, list) or not frames:
-        raise FluoNeRFDataError(f"{where(transforms_file, None, 'frames')}: expected a non-empty list")
+        raise FluoNeRFDataError.at(where(transforms_file, None, "frames"), "expected a non-empty list")
     spectra: List[np.ndarray] = []
     names: List[str] = []
     for index, frame in enumerate(frames):
         file_path = frame.get("file_path") if isinstance(frame, dict) else None
         if not isinstance(frame, dict) or "light" not in frame:
-            raise FluoNeRFDataError(f"{where(transforms_file, index, 'light', file_path)}: missing")
+            raise FluoNeRFDataError.at(where(transforms_file, index, "light", file_path), "missing")
         light = frame["light"]
         spectra.append(frame_spectrum(light, primaries, primary_spectra, data_dir, where(transforms_file, index, "light", file_path)))
         names.append(frame.get("light_name") or (light if isinstance(light, str) else "custom"))
@@ -135,10 +120,9 @@ def translate_to_channel_primaries(
     train_files = set(meta.get("train_filenames") or [])
     train = [i for i, f in enumerate(frames) if not train_files or f.get("file_path") in train_files]
     if white_light:
-        try:
-            white = named_light(white_light)
-        except UnknownLightError as error:
-            raise FluoNeRFDataError(f"dataparser option white_light: {error}") from None
+        white_where = "dataparser option white_light"
+        white_context = LightContext(tuple(primaries), primary_spectra)
+        white = light_spectrum(parse_light(white_light, white_context, where=white_where, needs_fit=False), white_context, white_where)
         white_name = white_light
     elif "white_light" in meta:
         white = frame_spectrum(meta["white_light"], primaries, primary_spectra, data_dir, where(transforms_file, None, "white_light"))
@@ -150,7 +134,7 @@ def translate_to_channel_primaries(
         white_rgb = camera_response(white, sensitivities)
         gains = [white_balance_gains(s, white, sensitivities) for s in spectra]
     except ValueError as error:
-        raise FluoNeRFDataError(f"{transforms_file}: white reference {white_name!r}: {error}") from None
+        raise FluoNeRFDataError.at(transforms_file, f"white reference {white_name!r}: {error}") from None
     # a training frame whose light is not a multiple of the white makes white balance approximate
     unit_white = white / np.linalg.norm(white)
     for i in train:
@@ -177,7 +161,7 @@ def translate_to_channel_primaries(
     translated["viewing_light"] = light_gains(meta["viewing_light"], "viewing_light") if "viewing_light" in meta else [1.0, 1.0, 1.0]
     relight = meta.get("relight_lights", {})
     if not isinstance(relight, dict):
-        raise FluoNeRFDataError(f"{where(transforms_file, None, 'relight_lights')}: expected an object of name: light")
+        raise FluoNeRFDataError.at(where(transforms_file, None, "relight_lights"), "expected an object of name: light")
     translated["relight_lights"] = {name: light_gains(light, f"relight_lights.{name}") for name, light in relight.items()}
     summary = {
         "white_name": white_name,

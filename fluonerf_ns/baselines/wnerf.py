@@ -49,13 +49,17 @@ class WhiteBalanceMixin:
     def fit_named_lights(self, names) -> Dict[str, List[float]]:
         if not names:
             return {}
+        from fluonerf_ns.lights.context import LightContext
+        from fluonerf_ns.lights.spec import light_spectrum, parse_light
         from fluonerf_ns.spectra.camera import camera_sensitivities
-        from fluonerf_ns.spectra.lights import named_light
 
         info = self.kwargs["metadata"]["fluonerf"]["white_balance"]  # type: ignore[attr-defined]
         sensitivities = camera_sensitivities(info["camera"])
         white = np.asarray(info["white_spectrum"], float)
-        return {name: white_balance_gains(named_light(name), white, sensitivities).tolist() for name in names}
+        context = LightContext(tuple(self.primary_names))  # type: ignore[attr-defined]
+        where = "--pipeline.model.relight-lights"
+        spectra = {name: light_spectrum(parse_light(name, context, where=where, needs_fit=False), context, where) for name in names}
+        return {name: white_balance_gains(spectrum, white, sensitivities).tolist() for name, spectrum in spectra.items()}
 
     def check_white_balance_data(self) -> None:
         info = self.kwargs.get("metadata", {}).get("fluonerf", {})  # type: ignore[attr-defined]

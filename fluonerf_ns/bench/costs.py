@@ -292,8 +292,9 @@ class CostsCommand:
         return result
 
     def _render(self, pipeline) -> Tuple[Dict, Tuple[float, float]]:
-        from fluonerf_ns.lights.keys import PRIMARY_STACK
-        from fluonerf_ns.render.trajectory import compose_frame, to_uint8
+        from fluonerf_ns.lights.compose import compose, unpack_primary_stack
+        from fluonerf_ns.lights.names import PRIMARY_STACK
+        from fluonerf_ns.render.trajectory import to_uint8
 
         model = pipeline.model.eval()
         camera, _ = pipeline.datamanager.eval_dataloader.get_camera(image_idx=0)
@@ -308,21 +309,21 @@ class CostsCommand:
         for _ in range(self.render_repeats):
             stack = clock.time(field_pass)
         height, width = stack.shape[:2]
-        primaries = stack.reshape(height, width, model.num_primaries, 3)
+        primaries = unpack_primary_stack(stack, model.num_primaries)
         generator = torch.Generator().manual_seed(self.seed)
         lights = torch.rand(self.num_lights, model.num_primaries, generator=generator).to(primaries)
 
         def compose_all():
             with torch.no_grad():
                 for coeffs in lights:
-                    to_uint8(model.encode_for_display(compose_frame(primaries, coeffs), coeffs).cpu().float().numpy())
+                    to_uint8(model.encode_for_display(compose(primaries, coeffs), coeffs).cpu().float().numpy())
 
         compose_all()  # warm-up
-        compose = Clock()
+        compose_clock = Clock()
         for _ in range(self.render_repeats):
-            compose.time(compose_all)
+            compose_clock.time(compose_all)
         wall, cpu = clock.median()
-        compose_wall, compose_cpu = compose.median()
+        compose_wall, compose_cpu = compose_clock.median()
         render = {"wall_s": wall, "cpu_s": cpu, "rays": int(height * width), "width": int(width), "height": int(height)}
         return render, (compose_wall / self.num_lights, compose_cpu / self.num_lights)
 

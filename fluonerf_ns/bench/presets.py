@@ -10,8 +10,8 @@ the 3-primary side of the 12-versus-3 comparison.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
-from typing import Dict, List, Optional, Tuple
+from dataclasses import dataclass, replace
+from typing import List, Optional, Tuple
 
 TRANSFORMS = {
     "primaries": "transforms.json",

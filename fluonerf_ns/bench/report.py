@@ -295,9 +295,9 @@ def plot_error_maps(results: Dict, output_dir: Path, path: Path, scene: Optional
         rows = []
         for key in chosen[:3]:
             view, light_name = key.split("|", 1)
-            from fluonerf_ns.synth.generate import safe_name
+            from fluonerf_ns.lights.names import file_safe_name
 
-            gt = np.load(data_dir / "ground_truth" / f"{view}_{safe_name(light_name)}.npy")
+            gt = np.load(data_dir / "ground_truth" / f"{view}_{file_safe_name(light_name)}.npy")
             edges = cv2.imread(str(data_dir / "ground_truth" / "views" / f"{view}_edge_mask.png"), cv2.IMREAD_GRAYSCALE) > 127
             rows.append((light_name, gt, ours_pred[key], rgb_pred[key], edges))
         figure, axes = plt.subplots(len(rows), 6, figsize=(13, 2.3 * len(rows)), squeeze=False)

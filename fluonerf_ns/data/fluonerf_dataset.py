@@ -11,8 +11,9 @@ from nerfstudio.data.datasets.base_dataset import InputDataset
 from nerfstudio.data.utils.data_utils import get_image_mask_tensor_from_path
 
 from fluonerf_ns.data.image_io import cv2  # image_io enables OpenEXR before cv2's first import
-from fluonerf_ns.data.image_io import linear_to_srgb, read_linear_image
-from fluonerf_ns.data.light_spec import FluoNeRFDataError
+from fluonerf_ns.data.image_io import read_linear_image
+from fluonerf_ns.spectra.srgb import linear_to_srgb
+from fluonerf_ns.lights.errors import FluoNeRFDataError
 
 
 class FluoNeRFDataset(InputDataset):

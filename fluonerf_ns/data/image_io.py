@@ -10,29 +10,16 @@ from __future__ import annotations
 import os
 import struct
 from pathlib import Path
-from typing import Literal, NamedTuple, Tuple, Union
+from typing import Literal, NamedTuple, Tuple
 
 os.environ.setdefault("OPENCV_IO_ENABLE_OPENEXR", "1")
 
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
-import torch  # noqa: E402
+
+from fluonerf_ns.spectra.srgb import srgb_to_linear  # noqa: E402
 
 ImageEncoding = Literal["linear", "srgb"]
-ArrayLike = Union[np.ndarray, torch.Tensor]
-
-
-def srgb_to_linear(encoded: ArrayLike) -> ArrayLike:
-    """IEC 61966-2-1 sRGB decoding (numpy or torch)."""
-    lib = torch if isinstance(encoded, torch.Tensor) else np
-    return lib.where(encoded <= 0.04045, encoded / 12.92, ((lib.clip(encoded, 0.04045, None) + 0.055) / 1.055) ** 2.4)
-
-
-def linear_to_srgb(linear: ArrayLike) -> ArrayLike:
-    """IEC 61966-2-1 sRGB encoding of values clipped to [0, 1] (numpy or torch)."""
-    lib = torch if isinstance(linear, torch.Tensor) else np
-    linear = lib.clip(linear, 0.0, 1.0)
-    return lib.where(linear <= 0.0031308, 12.92 * linear, 1.055 * lib.clip(linear, 0.0031308, None) ** (1 / 2.4) - 0.055)
 
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

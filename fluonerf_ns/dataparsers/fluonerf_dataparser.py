@@ -23,14 +23,11 @@ from nerfstudio.utils.rich_utils import CONSOLE
 from rich.markup import escape
 
 from fluonerf_ns.data.image_io import default_encoding, image_header
-from fluonerf_ns.data.light_spec import (
-    FluoNeRFDataError,
-    check_light_output_names,
-    float32_number,
-    load_primary_spectra,
-    resolve_light,
-    where,
-)
+from fluonerf_ns.lights.context import LightContext, load_primary_spectra
+from fluonerf_ns.lights.errors import FluoNeRFDataError, where
+from fluonerf_ns.lights.names import check_light_output_names
+from fluonerf_ns.lights.numbers import float32_number
+from fluonerf_ns.lights.spec import resolve_light
 from fluonerf_ns.spectra.camera import camera_sensitivities
 from fluonerf_ns.spectra.fitting import LightFitConfig
 
@@ -221,6 +218,7 @@ def parse_lights(
         raise FluoNeRFDataError.at(context, f"primary names repeat: {primaries}")
     primary_spectra = load_primary_spectra(meta, primaries, data_dir, transforms_file)
     fit_config = _fit_config(meta, transforms_file, fit_override)
+    lights = LightContext(tuple(primaries), primary_spectra, fit_config)
 
     frames = meta.get("frames")
     if not isinstance(frames, list) or not frames:
@@ -263,7 +261,7 @@ def parse_lights(
         if "light" not in frame:
             raise FluoNeRFDataError.at(where(transforms_file, index, "light", file_path), "missing")
         light_context = where(transforms_file, index, "light", file_path)
-        coeffs, fit = resolve_light(frame["light"], primaries, primary_spectra, data_dir, light_context, fit_config)
+        coeffs, fit = resolve_light(frame["light"], lights, data_dir, light_context)
         if fit is not None:
             fits.append((frame.get("light_name", file_path), fit))
         coeffs_by_file[key] = coeffs
@@ -277,7 +275,7 @@ def parse_lights(
 
     viewing_context = where(transforms_file, None, "viewing_light")
     if "viewing_light" in meta:
-        viewing_coeffs, _ = resolve_light(meta["viewing_light"], primaries, primary_spectra, data_dir, viewing_context, fit_config)
+        viewing_coeffs, _ = resolve_light(meta["viewing_light"], lights, data_dir, viewing_context)
     else:
         viewing_coeffs = np.full(len(primaries), 1.0 / len(primaries))  # the average training light
     relight_coeffs = {}
@@ -286,9 +284,7 @@ def parse_lights(
         raise FluoNeRFDataError.at(where(transforms_file, None, "relight_lights"), "expected an object of name: light")
     check_light_output_names(list(relight), where(transforms_file, None, "relight_lights"))
     for name, light in relight.items():
-        relight_coeffs[name], _ = resolve_light(
-            light, primaries, primary_spectra, data_dir, where(transforms_file, None, f"relight_lights.{name}"), fit_config
-        )
+        relight_coeffs[name], _ = resolve_light(light, lights, data_dir, where(transforms_file, None, f"relight_lights.{name}"))
     return ParsedLights(
         primaries=primaries,
         coeffs_by_file=coeffs_by_file,

@@ -18,7 +18,7 @@ from fluonerf_ns.eval.relighting_metrics import (
     load_masks,
     test_frames,
 )
-from fluonerf_ns.models.superposition import compose
+from fluonerf_ns.lights.compose import compose
 
 
 def _frames_by_file(data_dir: Path):

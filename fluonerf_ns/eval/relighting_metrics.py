@@ -27,7 +27,8 @@ import numpy as np
 import torch
 from torchmetrics.functional.image import structural_similarity_index_measure
 
-from fluonerf_ns.data.image_io import linear_to_srgb, read_linear_image
+from fluonerf_ns.data.image_io import read_linear_image
+from fluonerf_ns.spectra.srgb import linear_to_srgb
 
 MIN_INTENSITY_FOR_CHROMATICITY = 8.0 / 255.0
 

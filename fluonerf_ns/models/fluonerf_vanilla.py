@@ -18,7 +18,6 @@ from fluonerf_ns.fields.fluonerf_field import DENSITY, PRIMARY_RGB, with_active_
 from fluonerf_ns.fields.fluonerf_vanilla_field import FluoNeRFVanillaField
 from fluonerf_ns.models.lighting import LightingMixin, LightingModelConfig, active_rays_for
 from fluonerf_ns.models.superposition import BackgroundColor, render_primaries
-from fluonerf_ns.spectra.display_transform import DisplayTransformConfig
 
 
 @dataclass

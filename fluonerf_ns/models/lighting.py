@@ -16,11 +16,13 @@ from nerfstudio.utils import colormaps
 from nerfstudio.utils.rich_utils import CONSOLE
 from rich.markup import escape
 
-from fluonerf_ns.data.image_io import linear_to_srgb
-from fluonerf_ns.data.light_spec import FluoNeRFDataError, check_light_output_names
+from fluonerf_ns.spectra.srgb import linear_to_srgb
+from fluonerf_ns.lights.context import LightContext
+from fluonerf_ns.lights.errors import FluoNeRFDataError
 from fluonerf_ns.dataparsers.fluonerf_dataparser import COEFFS_KEY
-from fluonerf_ns.lights.keys import PRIMARY_STACK, output_name
-from fluonerf_ns.models.superposition import BackgroundColor, compose
+from fluonerf_ns.lights.names import PRIMARY_STACK, check_light_output_names, output_name
+from fluonerf_ns.lights.compose import compose, unpack_primary_stack
+from fluonerf_ns.models.superposition import BackgroundColor
 from fluonerf_ns.spectra.display_transform import DisplayTransformConfig
 from fluonerf_ns.utils.ffmpeg import ensure_ffmpeg_on_path
 from fluonerf_ns.utils import checkpoint_compat
@@ -153,20 +155,30 @@ class LightingMixin:
         return super().get_outputs_for_camera(camera, obb_box=obb_box)  # type: ignore[misc]
 
     def fit_named_lights(self, names) -> Dict[str, List[float]]:
-        """Coefficients of named lights (see ``fluonerf_ns.spectra.lights``) fitted onto the primaries' spectra."""
+        """Coefficients of relight lights given by name (any light of ``fluonerf_ns.lights.spec``'s grammar:
+        ``D65``, ``led:450``, ``blackbody:3000``, ...) fitted onto the primaries' spectra."""
         if not names:
             return {}
         if self.primary_spectra is None:
             raise ValueError(
                 f"relight_lights {list(names)} need the data set's 'primary_spectra' to be fitted onto the primaries"
             )
-        import numpy as np
+        from fluonerf_ns.lights.spec import parse_light
 
-        from fluonerf_ns.spectra.fitting import fit_light
-        from fluonerf_ns.spectra.lights import named_light
+        context = self.light_context
+        fitted = {}
+        for name in names:
+            light = parse_light(name, context, where="--pipeline.model.relight-lights")
+            if light.coeffs is not None:
+                fitted[name] = light.coeffs.tolist()
+            else:  # warns (LightFitWarning) when the primaries cannot make the light
+                fitted[name] = context.fit(light.spectrum, name=name, warn=True).coeffs.tolist()
+        return fitted
 
-        spectra = np.asarray(self.primary_spectra, dtype=np.float64)
-        return {name: fit_light(named_light(name), spectra, self.light_fit_config, name=name).coeffs.tolist() for name in names}
+    @property
+    def light_context(self) -> LightContext:
+        """The primaries, their spectra, the fit and the viewing light (``fluonerf_ns.lights.context``)."""
+        return LightContext.from_model(self)
 
     @property
     def num_primaries(self) -> int:
@@ -219,9 +231,7 @@ class LightingMixin:
         """Linear images of one camera under each primary, [C, H, W, 3] (one field evaluation)."""
         with self.primary_stack():
             outputs = self.field_outputs_for_camera(camera)
-        stack = outputs[PRIMARY_STACK]
-        height, width = stack.shape[:2]
-        return stack.reshape(height, width, self.num_primaries, 3).permute(2, 0, 1, 3).contiguous()
+        return unpack_primary_stack(outputs[PRIMARY_STACK], self.num_primaries).permute(2, 0, 1, 3).contiguous()
 
     def image_metrics(self, predicted_linear: Tensor, gt_linear: Tensor) -> Dict[str, float]:
         """PSNR/SSIM on linear values and on 8-bit sRGB-encoded values (as the paper); LPIPS if available."""
@@ -269,7 +279,7 @@ class LightingMixin:
         predicted = outputs[key]
         if getattr(self.config, "rgb_loss_space", "linear") == "srgb":
             exposure = self.config.display_exposure  # type: ignore[attr-defined]
-            predicted, gt = srgb_encode_unclipped(predicted * exposure), srgb_encode_unclipped(gt * exposure)
+            predicted, gt = linear_to_srgb(predicted * exposure, clip=False), linear_to_srgb(gt * exposure, clip=False)
         return torch.mean((predicted - gt) ** 2)
 
 
@@ -307,12 +317,6 @@ def reconcile_checkpoint_lights(model: "LightingMixin", state: Dict) -> Dict:
         state[key] = value.detach().clone()
     state["_extra_state"] = model.get_extra_state()
     return state
-
-
-def srgb_encode_unclipped(linear: Tensor) -> Tensor:
-    """The sRGB curve without clipping, so values above 1 (or below 0) keep a gradient."""
-    knee = 0.0031308
-    return torch.where(linear <= knee, 12.92 * linear, 1.055 * linear.clamp_min(knee) ** (1 / 2.4) - 0.055)
 
 
 def active_rays_for(coeffs: Tensor, skip: bool) -> Optional[Tensor]:

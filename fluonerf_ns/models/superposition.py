@@ -13,6 +13,8 @@ from typing import Literal
 import torch
 from torch import Tensor
 
+from fluonerf_ns.lights.compose import at_least_float32
+
 BackgroundColor = Literal["black", "last_sample"]
 
 
@@ -22,7 +24,7 @@ def render_primaries(primary_rgb: Tensor, weights: Tensor, background_color: Bac
     'last_sample' fills the transmittance left at the far end with the last sample's radiance,
     as nerfacto does; it is linear in the radiance, so superposition still holds.
     """
-    dtype = _at_least_float32(primary_rgb, weights)
+    dtype = at_least_float32(primary_rgb, weights)
     primary_rgb, weights = primary_rgb.to(dtype), weights.to(dtype)
     rendered = torch.sum(weights[..., None] * primary_rgb, dim=-3)
     if background_color == "last_sample":
@@ -31,21 +33,3 @@ def render_primaries(primary_rgb: Tensor, weights: Tensor, background_color: Bac
     elif background_color != "black":
         raise ValueError(f"background must be 'black' or 'last_sample', got {background_color!r}")
     return rendered
-
-
-def compose(primary_images: Tensor, coeffs: Tensor) -> Tensor:
-    """The image under a light: Σ_c coeffs[..., c] · primary_images[..., c, :].
-
-    Always in float32 or wider, autocast (mixed precision) included: einsum would run in float16,
-    which overflows above 65504 (bright lights, large coefficients) and rounds to 11 bits.
-    """
-    dtype = _at_least_float32(primary_images)  # the images' precision decides, as before, but never below float32
-    with torch.autocast(device_type=primary_images.device.type, enabled=False):
-        return torch.einsum("...c,...cd->...d", coeffs.to(primary_images.device, dtype), primary_images.to(dtype))
-
-
-def _at_least_float32(*tensors: Tensor) -> torch.dtype:
-    dtype = torch.float32
-    for tensor in tensors:
-        dtype = torch.promote_types(dtype, tensor.dtype)
-    return dtype

@@ -25,7 +25,8 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from fluonerf_ns.data.image_io import image_bit_depth, read_linear_image, read_raw_image, srgb_to_linear
+from fluonerf_ns.data.image_io import image_bit_depth, read_linear_image, read_raw_image
+from fluonerf_ns.spectra.srgb import srgb_to_linear
 from fluonerf_ns.process.errors import ProcessError
 
 RAW_SUFFIXES = frozenset(

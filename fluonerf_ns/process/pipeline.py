@@ -49,6 +49,7 @@ from fluonerf_ns.process.lightstage import SyncTable, read_spectrometer_csv, rea
 from fluonerf_ns.process.output import publish, remove_stale_staging, staging_folder
 from fluonerf_ns.process.poses import APPLIED_TRANSFORM, canonical_rotation, colmap_to_nerfstudio, colmap_world_to_nerfstudio
 from fluonerf_ns.spectra.lights import write_spectra_csv
+from fluonerf_ns.lights.names import file_safe_name
 
 REFERENCE_GREY_NAME = "reference_sum.png"
 
@@ -294,7 +295,7 @@ class Processor:
                 if match is None or not match.group(1):
                     raise ProcessError(f"{path.name}: --viewpoint-pattern {config.viewpoint_pattern!r} finds no viewpoint in it")
                 view = match.group(1)
-                grey_name = groups.setdefault(view, f"view{len(groups):05d}_{safe_name(view)}.png")
+                grey_name = groups.setdefault(view, f"view{len(groups):05d}_{file_safe_name(view)}.png")
             self.frames.append(Frame(path.name, path, path, grey_name, view_id=view if pattern is not None else None))
         if pattern is not None:
             self.report["viewpoints"] = {"count": len(groups), "images": len(paths)}
@@ -523,7 +524,7 @@ class Processor:
         self.targets = targets
         fits = {}
         for name, spectrum in targets.items():
-            file_name = f"lights/{safe_name(name)}.csv"
+            file_name = f"lights/{file_safe_name(name)}.csv"
             write_spectra_csv(self.work / file_name, [name], spectrum[None])
             self.relight[name] = {"spectrum": file_name}
             from fluonerf_ns.spectra.fitting import fit_light
@@ -629,10 +630,6 @@ class Processor:
                 shutil.rmtree(self.work, ignore_errors=True)
         log(f"wrote {path}: {self.report['frames_written']} frames, {len(self.report['excluded'])} excluded")
         return self.report
-
-
-def safe_name(name: str) -> str:
-    return re.sub(r"[^A-Za-z0-9_.+-]", "_", name)
 
 
 def _json_default(value):

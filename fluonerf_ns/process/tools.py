@@ -11,7 +11,8 @@ from typing import Dict, Optional, Tuple
 import cv2
 import numpy as np
 
-from fluonerf_ns.data.image_io import default_encoding, image_bit_depth, linear_to_srgb, read_linear_image
+from fluonerf_ns.data.image_io import default_encoding, image_bit_depth, read_linear_image
+from fluonerf_ns.spectra.srgb import linear_to_srgb
 from fluonerf_ns.process.errors import ProcessError
 from fluonerf_ns.process.output import write_image_atomic, write_text_atomic
 from fluonerf_ns.process.poses import pose_errors
@@ -210,7 +211,8 @@ def _load_truth(path: Path) -> Tuple[Dict[str, np.ndarray], Dict[str, np.ndarray
                 if all(k in primaries for k in on):
                     lights[name] = np.array([on.get(p, 0.0) for p in primaries])
         return cameras, lights
-    from fluonerf_ns.data.light_spec import load_primary_spectra, resolve_light
+    from fluonerf_ns.lights.context import LightContext, load_primary_spectra
+    from fluonerf_ns.lights.spec import resolve_light
     from fluonerf_ns.spectra.fitting import LightFitConfig
 
     data_dir = path.parent
@@ -228,7 +230,7 @@ def _load_truth(path: Path) -> Tuple[Dict[str, np.ndarray], Dict[str, np.ndarray
         if light_name in exact:
             lights[name] = np.asarray(exact[light_name], float)
         else:
-            lights[name], _ = resolve_light(frame["light"], primaries, spectra, data_dir, f"{path}: frame {index}", LightFitConfig())
+            lights[name], _ = resolve_light(frame["light"], LightContext(tuple(primaries), spectra, LightFitConfig()), data_dir, f"{path}: frame {index}")
     return cameras, lights
 
 

@@ -43,7 +43,9 @@ from fluonerf_ns.render.light_keyframes import (
 )
 from fluonerf_ns.render.light_power import Normalization
 from fluonerf_ns.render.light_tracks import LightTrack, constant_track, make_track, unique_labels
-from fluonerf_ns.render.lights import LightContext, LightSpecError, parse_light
+from fluonerf_ns.lights.context import LightContext
+from fluonerf_ns.lights.errors import LightSpecError
+from fluonerf_ns.lights.spec import parse_light
 from fluonerf_ns.render.trajectory import RenderResult, render_relit_trajectory
 
 

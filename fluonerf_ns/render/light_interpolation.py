@@ -19,7 +19,9 @@ from typing import List, Sequence
 
 import numpy as np
 
-from fluonerf_ns.render.lights import Light, LightContext, LightSpecError, fit_coeffs, parametric
+from fluonerf_ns.lights.context import LightContext
+from fluonerf_ns.lights.errors import LightSpecError
+from fluonerf_ns.lights.spec import Light, fit_coeffs, parametric
 
 
 def interpolate(a: Light, b: Light, weight: float, context: LightContext) -> Light:

@@ -9,7 +9,10 @@ from typing import List, Tuple
 import numpy as np
 
 from fluonerf_ns.render.light_interpolation import LightKey
-from fluonerf_ns.render.lights import _LABEL_RE, LightContext, LightSpecError, _need_spectra, parametric, parse_light, safe_label
+from fluonerf_ns.lights.context import LightContext
+from fluonerf_ns.lights.errors import LightSpecError
+from fluonerf_ns.lights.names import render_label
+from fluonerf_ns.lights.spec import LABEL_RE, need_spectra, parametric, parse_light
 
 
 def sweep_positions(num_frames: int) -> np.ndarray:
@@ -25,7 +28,7 @@ def parse_sweep(spec: str, context: LightContext, base_dir: Path = Path(".")) ->
     """
     text = spec.strip()
     label = None
-    match = _LABEL_RE.match(text)
+    match = LABEL_RE.match(text)
     if match:
         label, text = match.group(1), match.group(2).strip()
     where = f"--light-sweep {spec!r}"
@@ -35,7 +38,7 @@ def parse_sweep(spec: str, context: LightContext, base_dir: Path = Path(".")) ->
             raise LightSpecError(f"{where}: expected LIGHT~LIGHT[~LIGHT...]")
         lights = [parse_light(part, context, base_dir, where) for part in parts]
         positions = np.linspace(0.0, 1.0, len(lights))
-        return [LightKey(float(p), light) for p, light in zip(positions, lights)], label or safe_label("sweep_" + text)
+        return [LightKey(float(p), light) for p, light in zip(positions, lights)], label or render_label("sweep_" + text)
     kind, _, rest = text.partition(":")
     if kind not in ("led", "blackbody") or not rest:
         raise LightSpecError(
@@ -48,14 +51,14 @@ def parse_sweep(spec: str, context: LightContext, base_dir: Path = Path(".")) ->
         raise LightSpecError(f"{where}: cannot read the numbers") from None
     if len(numbers) < 2 or len(numbers) > (3 if kind == "led" else 2):
         raise LightSpecError(f"{where}: expected {'2 or 3' if kind == 'led' else '2'} numbers after '{kind}:'")
-    _need_spectra(context, text, where)
+    need_spectra(context, text, where)
     extra = tuple(numbers[2:])
     try:
         start = parametric(kind, (numbers[0], *extra))
         end = parametric(kind, (numbers[1], *extra))
     except LightSpecError as error:
         raise LightSpecError(f"{where}: {error}") from None
-    return [LightKey(0.0, start), LightKey(1.0, end)], label or safe_label(f"sweep_{text}")
+    return [LightKey(0.0, start), LightKey(1.0, end)], label or render_label(f"sweep_{text}")
 
 
 

@@ -10,7 +10,8 @@ import numpy as np
 
 from fluonerf_ns.lights.power import PowerNormalization, PowerNormalizationError, same_power
 from fluonerf_ns.lights.power import white_response as _white_response
-from fluonerf_ns.render.lights import LightContext, LightSpecError
+from fluonerf_ns.lights.context import LightContext
+from fluonerf_ns.lights.errors import LightSpecError
 
 Normalization = PowerNormalization
 """How a light is scaled to the viewing light's power: none, radiant (the viewer's "same power"), sum or white."""

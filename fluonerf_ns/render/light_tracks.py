@@ -10,7 +10,9 @@ from typing import Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 from fluonerf_ns.render.light_power import Normalization, normalize
-from fluonerf_ns.render.lights import Light, LightContext, fit_coeffs, safe_label
+from fluonerf_ns.lights.context import LightContext
+from fluonerf_ns.lights.names import render_label
+from fluonerf_ns.lights.spec import Light, fit_coeffs
 from fluonerf_ns.spectra.fitting import LightFit
 
 
@@ -65,7 +67,7 @@ def make_track(label: str, lights: Sequence[Light], context: LightContext, norma
 
 def constant_track(light: Light, num_frames: int, context: LightContext, normalization: Normalization = "none",
                    label: Optional[str] = None) -> LightTrack:
-    return make_track(label or light.label or safe_label(light.text), [light] * num_frames, context, normalization)
+    return make_track(label or light.label or render_label(light.text), [light] * num_frames, context, normalization)
 
 
 def unique_labels(tracks: Sequence[LightTrack]) -> None:

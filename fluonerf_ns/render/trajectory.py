@@ -22,8 +22,10 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from fluonerf_ns.utils.ffmpeg import ensure_ffmpeg_on_path
+from fluonerf_ns.lights.compose import compose, unpack_primary_stack
+from fluonerf_ns.lights.names import PRIMARY_STACK
 from fluonerf_ns.render.light_tracks import LightTrack, write_tracks_json
+from fluonerf_ns.utils.ffmpeg import ensure_ffmpeg_on_path
 
 Layout = Literal["separate", "side-by-side"]
 FrameCallback = Callable[[int, LightTrack, Tensor, np.ndarray], None]
@@ -33,11 +35,6 @@ FrameCallback = Callable[[int, LightTrack, Tensor, np.ndarray], None]
 def to_uint8(image: np.ndarray) -> np.ndarray:
     """Float [0, 1] to uint8 exactly as mediapy writes it: clip, scale, round half up."""
     return (np.clip(image, 0.0, 1.0) * np.float32(255.0) + 0.5).astype(np.uint8)
-
-
-def compose_frame(primaries: Tensor, coeffs: Tensor) -> Tensor:
-    """Σ_c coeffs[c] · primaries[..., c, :]: the linear image [H, W, 3] from primaries [H, W, C, 3]."""
-    return torch.einsum("c,...cd->...d", coeffs.to(primaries), primaries)
 
 
 _FONT_CACHE: Dict[int, object] = {}
@@ -249,8 +246,6 @@ def render_relit_trajectory(
     from nerfstudio.model_components import renderers
     from nerfstudio.utils import colormaps
 
-    from fluonerf_ns.models.lighting import PRIMARY_STACK
-
     if colormap_options is None:
         colormap_options = colormaps.ColormapOptions()
     model = pipeline.model
@@ -301,7 +296,7 @@ def render_relit_trajectory(
                     outputs = model.get_outputs_for_camera(cameras[index : index + 1], obb_box=obb_box)
                 stack_tensor = outputs.pop(PRIMARY_STACK)
                 height, width = stack_tensor.shape[:2]
-                primaries = stack_tensor.reshape(height, width, model.num_primaries, 3)
+                primaries = unpack_primary_stack(stack_tensor, model.num_primaries)
                 _sync(pipeline.device)
                 toc = time.perf_counter()
                 stats.field_s += toc - tic
@@ -319,7 +314,7 @@ def render_relit_trajectory(
                         )
                 track_frames: List[np.ndarray] = []
                 for track, track_coeffs in zip(tracks, coeffs):
-                    linear = compose_frame(primaries, track_coeffs[index])
+                    linear = compose(primaries, track_coeffs[index])
                     if display is None:
                         encoded = model.encode_for_display(linear * exposure)
                     else:

@@ -208,7 +208,7 @@ class Demo:
 
         from fluonerf_ns.dataparsers.fluonerf_dataparser import COEFFS_KEY
         from fluonerf_ns.eval.relighting_metrics import encode_8bit, load_ground_truth, test_frames
-        from fluonerf_ns.models.superposition import compose
+        from fluonerf_ns.lights.compose import compose
 
         frames = test_frames(data_dir)
         view = frames[0].view_id

@@ -39,7 +39,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from fluonerf_ns.data.image_io import linear_to_srgb
+from fluonerf_ns.spectra.srgb import linear_to_srgb
 from fluonerf_ns.spectra.camera import DEFAULT_CAMERA, camera_response, camera_sensitivities
 from fluonerf_ns.spectra.grid import WAVELENGTHS_NM
 

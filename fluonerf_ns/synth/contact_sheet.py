@@ -24,6 +24,7 @@ from fluonerf_ns.materials.reflectance import colour_checker_names, colour_check
 from fluonerf_ns.spectra.camera import camera_response
 from fluonerf_ns.spectra.grid import grid_to_sd
 from fluonerf_ns.spectra.lights import named_light
+from fluonerf_ns.spectra.srgb import linear_to_srgb
 from fluonerf_ns.synth.render import ViewRender
 
 
@@ -48,12 +49,6 @@ def camera_to_srgb_matrix(sensitivities: np.ndarray) -> np.ndarray:
     """[3, 3] M with linear sRGB ≈ camera RGB @ M (white under D65 maps to about 1)."""
     sensitivities = np.ascontiguousarray(sensitivities, np.float64)
     return _correction_matrix_cached(sensitivities.tobytes(), sensitivities.shape)
-
-
-def srgb_encode(linear: np.ndarray) -> np.ndarray:
-    """IEC 61966-2-1 transfer function on values clipped to [0, 1]."""
-    x = np.clip(linear, 0.0, 1.0)
-    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
 
 
 def _label(panel: np.ndarray, text: str) -> np.ndarray:
@@ -86,7 +81,7 @@ def contact_sheet(
     zoom = max(1, int(np.ceil(min_panel_size / max(height, width))))
 
     def to_panel(linear_camera: np.ndarray, gain: float) -> np.ndarray:
-        srgb = srgb_encode((linear_camera * gain) @ matrix)
+        srgb = linear_to_srgb((linear_camera * gain) @ matrix)
         rgb8 = np.round(srgb * 255).astype(np.uint8)
         rgb8 = cv2.resize(rgb8, (width * zoom, height * zoom), interpolation=cv2.INTER_NEAREST)
         return rgb8

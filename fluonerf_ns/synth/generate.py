@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import shutil
 import time
 from dataclasses import dataclass, field
@@ -30,21 +29,17 @@ import cv2
 import numpy as np
 
 from fluonerf_ns.spectra.camera import camera_sensitivities
-from fluonerf_ns.spectra.grid import NUM_WAVELENGTHS
 from fluonerf_ns.spectra.lights import single_led, write_spectra_csv
 from fluonerf_ns.synth.cameras import PinholeCamera, make_camera, orbit_positions
 from fluonerf_ns.synth.config import SynthConfig
-from fluonerf_ns.synth.contact_sheet import contact_sheet, srgb_encode
+from fluonerf_ns.spectra.srgb import linear_to_srgb
+from fluonerf_ns.synth.contact_sheet import contact_sheet
 from fluonerf_ns.synth.render import SceneRaycaster, ViewRender, render_view, scene_transfer
 from fluonerf_ns.synth.rigs import Rig, RigLight, add_test_lights, build_rig
 from fluonerf_ns.synth.scenes import MaterialLibrary, Scene, build_scene
+from fluonerf_ns.lights.names import file_safe_name
 
 GENERATOR_VERSION = "fluonerf-synth 1.0"
-
-
-def safe_name(name: str) -> str:
-    """A light or view name usable in a file name."""
-    return re.sub(r"[^A-Za-z0-9_.+-]", "_", name.replace("@", "_at_"))
 
 
 @dataclass
@@ -155,7 +150,7 @@ def _progress(iterable, total: int, description: str, enabled: bool):
 
 def _write_image(path: Path, linear: np.ndarray, srgb: bool) -> None:
     if srgb:
-        data = np.round(srgb_encode(linear) * 255.0).astype(np.uint8)
+        data = np.round(linear_to_srgb(linear) * 255.0).astype(np.uint8)
     else:
         data = np.round(np.clip(linear, 0.0, 1.0) * 65535.0).astype(np.uint16)
     # OpenCV writes BGR
@@ -169,7 +164,7 @@ def _mask_png(path: Path, mask: np.ndarray) -> None:
 
 
 def _light_file(rig_light: RigLight) -> str:
-    return f"lights/{safe_name(rig_light.name)}.csv"
+    return f"lights/{file_safe_name(rig_light.name)}.csv"
 
 
 def generate(config: SynthConfig) -> Path:
@@ -199,7 +194,7 @@ def generate(config: SynthConfig) -> Path:
             lights = primaries if config.protocol == "all" else [primaries[index % len(primaries)]]
             images = view.images(np.stack([rig.light(n).spectrum for n in lights]))
             for name, image in zip(lights, images):
-                frames.append(_Frame(f"images/{view_id}_{safe_name(name)}.png", view_id, "train", name, name, image.astype(np.float32)))
+                frames.append(_Frame(f"images/{view_id}_{file_safe_name(name)}.png", view_id, "train", name, name, image.astype(np.float32)))
             if config.baselines:
                 white = rig.baseline_white
                 baseline_frames["wnerf"].append(
@@ -213,7 +208,7 @@ def generate(config: SynthConfig) -> Path:
                 for light in chosen:
                     baseline_frames["rgbnerf"].append(
                         _Frame(
-                            f"images/rgbnerf_{view_id}_{safe_name(light.name)}.png", view_id, "train", light.name, light.name,
+                            f"images/rgbnerf_{view_id}_{file_safe_name(light.name)}.png", view_id, "train", light.name, light.name,
                             view.image(light.spectrum, light.emitters).astype(np.float32),
                         )
                     )
@@ -222,7 +217,7 @@ def generate(config: SynthConfig) -> Path:
                 light = rig.light(name)
                 frames.append(
                     _Frame(
-                        f"images/{view_id}_{safe_name(name)}.png", view_id, "test", {"spectrum": _light_file(light)}, name,
+                        f"images/{view_id}_{file_safe_name(name)}.png", view_id, "test", {"spectrum": _light_file(light)}, name,
                         view.image(light.spectrum, light.emitters).astype(np.float32),
                     )
                 )

@@ -20,7 +20,7 @@ construction. Rays are cast with trimesh's embree intersector (checked at start-
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Dict, Optional, Sequence
+from typing import Dict, Optional
 
 import numpy as np
 import trimesh

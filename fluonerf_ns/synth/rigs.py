@@ -23,8 +23,7 @@ under any of those lights superpose exactly.
 from __future__ import annotations
 
 import functools
-import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Dict, List, Optional, Sequence, Tuple
 
 import colour

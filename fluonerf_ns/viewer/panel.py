@@ -34,9 +34,12 @@ import torch
 from nerfstudio.viewer.viewer_elements import ViewerControl
 
 from fluonerf_ns.dataparsers.fluonerf_dataparser import COEFFS_KEY
-from fluonerf_ns.lights.keys import PRIMARY_STACK, output_name
+from fluonerf_ns.lights.compose import unpack_primary_stack
+from fluonerf_ns.lights.context import LightContext
+from fluonerf_ns.lights.names import PRIMARY_STACK, output_name
 from fluonerf_ns.spectra.display_transform import DisplayTransform, DisplayTransformConfig
 from fluonerf_ns.spectra.grid import WAVELENGTHS_NM
+from fluonerf_ns.viewer.cache import CachedView, PrimaryImageCache, camera_key, weights_version
 from fluonerf_ns.viewer.relight import (
     INTENSITY_RANGE,
     LED_HALF_WIDTH_RANGE_NM,
@@ -45,20 +48,15 @@ from fluonerf_ns.viewer.relight import (
     SOURCE_LED,
     SOURCE_MANUAL,
     TEMPERATURE_RANGE_K,
-    VIEW_RGB,
-    VIEW_RGB_LINEAR,
-    CachedView,
     ComposedLight,
     LightChoice,
-    PrimaryImageCache,
     Relighter,
-    camera_key,
     compose_views,
     out_of_range,
     slider_step,
     weight_slider_max,
-    weights_version,
 )
+from fluonerf_ns.viewer.views import VIEW_RGB, VIEW_RGB_LINEAR
 
 if TYPE_CHECKING:
     from nerfstudio.viewer.viewer import Viewer
@@ -185,12 +183,9 @@ class RelightingPanel(ViewerControl):
 
     def attach(self, model, test_lights: Optional[Dict[str, List[float]]] = None) -> None:
         """Read the model's primaries and lights (without a GUI: tests and the benchmark)."""
-        spectra = None if model.primary_spectra is None else np.asarray(model.primary_spectra, np.float64)
         relight = {name: model.relight_coeffs[i].tolist() for i, name in enumerate(model.relight_names)}
         test_lights = {k: v for k, v in (test_lights or {}).items() if k not in relight}
-        self.relighter = Relighter(
-            model.primary_names, spectra, model.light_fit_config, model.viewing_coeffs.tolist(), relight, test_lights
-        )
+        self.relighter = Relighter.from_context(LightContext.from_model(model), relight, test_lights)
         self._primary_keys = [output_name("primary", name) for name in model.primary_names]
         self._relight_keys = {
             output_name("rgb", name): model.relight_coeffs[i].detach().cpu() for i, name in enumerate(model.relight_names)
@@ -453,9 +448,7 @@ class RelightingPanel(ViewerControl):
             return entry
         with model.primary_stack():
             outputs = model.field_outputs_for_camera(camera, obb_box=obb_box)
-        stack = outputs[PRIMARY_STACK]
-        height, width = stack.shape[:2]
-        stack = stack.reshape(height, width, model.num_primaries, 3)
+        stack = unpack_primary_stack(outputs[PRIMARY_STACK], model.num_primaries)
         extras = {k: v for k, v in outputs.items() if k not in self._composed_keys}
         entry = CachedView(stack, extras)
         self.cache.put(key, entry)
@@ -466,7 +459,7 @@ class RelightingPanel(ViewerControl):
         with self._lock:
             display = self.display
         if display is None:
-            from fluonerf_ns.data.image_io import linear_to_srgb
+            from fluonerf_ns.spectra.srgb import linear_to_srgb
 
             return linear_to_srgb(linear * self._exposure)
         return display.encode(linear, coeffs, self._exposure)

@@ -1,9 +1,9 @@
-"""What the viewer's relighting panel computes, without any GUI: lights, fits, views, the cache.
+"""What the viewer's relighting panel computes, without any GUI: lights, fits and the views made from them.
 
 The panel turns a *light choice* (an LED's peak and width, a blackbody temperature, a preset, or
 hand-set weights) into the C coefficients of the primaries, and turns the C primary images of a
 view into the images it shows. Changing the light never queries the field: the primary images
-of the current view are kept (``PrimaryImageCache``) and recomposed, a C×3 weighted sum per pixel.
+of the current view are kept (``viewer/cache.py``) and recomposed into lazily computed views (``viewer/views.py``), a C×3 weighted sum per pixel.
 
 Views (outputs of the model while the panel is live):
 
@@ -30,20 +30,31 @@ Views (outputs of the model while the panel is live):
 from __future__ import annotations
 
 import math
-import threading
-from collections import OrderedDict
 from dataclasses import dataclass, field
-from typing import Callable, Dict, List, Mapping, Optional, Sequence, Tuple
+from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
 from torch import Tensor
 
+from fluonerf_ns.lights.compose import compose
+from fluonerf_ns.lights.context import LightContext
 from fluonerf_ns.lights.power import SAME_POWER, light_power, primary_powers, same_power_scale
+from fluonerf_ns.lights.spec import parametric, parse_light
+from fluonerf_ns.viewer.views import (
+    VIEW_FLUORESCENCE,
+    VIEW_RGB,
+    VIEW_RGB_LINEAR,
+    VIEW_WHITE,
+    VIEW_WHITE_BALANCED,
+    Encode,
+    LazyOutputs,
+    once,
+)
 from fluonerf_ns.spectra.camera import DEFAULT_CAMERA, camera_response, camera_sensitivities
-from fluonerf_ns.spectra.fitting import LightFit, LightFitConfig, fit_light
+from fluonerf_ns.spectra.fitting import LightFit, LightFitConfig
 from fluonerf_ns.spectra.grid import WAVELENGTHS_NM
-from fluonerf_ns.spectra.lights import blackbody, illuminant_names, named_light, single_led
+from fluonerf_ns.spectra.lights import illuminant_names
 
 # light sources: the sliders' sources, and prefixes of presets
 SOURCE_LED = "LED (peak/width sliders)"
@@ -76,15 +87,6 @@ PRESET_ILLUMINANTS = ("D65", "D50", "A", "FL2", "FL11", "LED-B3", "LED-B5", "LED
 #: narrow-band LEDs offered as presets (peak nm)
 PRESET_LED_PEAKS_NM = (365, 405, 450, 470, 525, 590, 625)
 
-Encode = Callable[[Tensor, Tensor], Tensor]
-"""Display encoding of a linear camera-RGB image under a light: (image [..., 3], coefficients [C]) -> encoded."""
-
-#: outputs that the panel recomposes from the primary images (everything else is cached)
-VIEW_RGB = "rgb"
-VIEW_FLUORESCENCE = "fluorescence"
-VIEW_WHITE = "white_light"
-VIEW_WHITE_BALANCED = "white_balanced"
-VIEW_RGB_LINEAR = "rgb_linear"
 
 
 @dataclass
@@ -165,7 +167,18 @@ class Relighter:
         if self.spectra is not None:
             sensitivities = camera_sensitivities(getattr(self.fit_config, "camera", DEFAULT_CAMERA))
             self.white_reflector = camera_response(self.spectra, sensitivities)
+        self.context = LightContext(tuple(self.primary_names), self.spectra, self.fit_config, self.white)
         self.presets: Dict[str, Preset] = self._make_presets()
+
+    @classmethod
+    def from_context(
+        cls,
+        context: LightContext,
+        relight: Optional[Mapping[str, Sequence[float]]] = None,
+        test_lights: Optional[Mapping[str, Sequence[float]]] = None,
+    ) -> "Relighter":
+        """The relighter of a model's or data set's ``LightContext``."""
+        return cls(context.primary_names, context.primary_spectra, context.fit_config, context.reference_coeffs, relight, test_lights)
 
     @property
     def spectral(self) -> bool:
@@ -188,10 +201,10 @@ class Relighter:
             known = set(illuminant_names())
             for name in PRESET_ILLUMINANTS:
                 if name in known:
-                    presets[f"CIE {name}"] = Preset(f"CIE {name}", "spectrum", spectrum=named_light(name))
+                    presets[f"CIE {name}"] = Preset(f"CIE {name}", "spectrum", spectrum=parse_light(name, self.context).spectrum)
             for peak in PRESET_LED_PEAKS_NM:
                 label = f"LED {peak} nm"
-                presets[label] = Preset(label, "spectrum", spectrum=single_led(float(peak)))
+                presets[label] = Preset(label, "spectrum", spectrum=parametric("led", [float(peak)]).spectrum)
         return presets
 
     def source_options(self) -> List[str]:
@@ -202,9 +215,9 @@ class Relighter:
     def target_spectrum(self, choice: LightChoice) -> Optional[np.ndarray]:
         """The spectrum a choice asks for (peak 1), or None for a light given by coefficients."""
         if choice.source == SOURCE_LED:
-            return single_led(float(choice.led_peak_nm), float(choice.led_half_width_nm))
+            return parametric("led", [float(choice.led_peak_nm), float(choice.led_half_width_nm)]).spectrum
         if choice.source == SOURCE_BLACKBODY:
-            return blackbody(float(choice.temperature_k))
+            return parametric("blackbody", [float(choice.temperature_k)]).spectrum
         preset = self.presets.get(choice.source)
         if preset is not None and preset.kind == "spectrum":
             return preset.spectrum
@@ -225,7 +238,7 @@ class Relighter:
         target = self.target_spectrum(choice)
         fit = None
         if target is not None:
-            fit = fit_light(target, self.spectra, self.fit_config, name=self.label(choice), warn=False)
+            fit = self.context.fit(target, name=self.label(choice))
             raw = np.asarray(fit.coeffs, np.float64)
             notes.extend(fit.warnings)
         elif choice.source == SOURCE_WHITE:
@@ -283,8 +296,8 @@ class Relighter:
         """
         coeffs_t = torch.as_tensor(np.asarray(coeffs, np.float64), dtype=stack.dtype, device=stack.device)
         white_t = torch.as_tensor(self.white, dtype=stack.dtype, device=stack.device)
-        relit = once(lambda: torch.einsum("c,...cd->...d", coeffs_t, stack))
-        white = once(lambda: torch.einsum("c,...cd->...d", white_t, stack))
+        relit = once(lambda: compose(stack, coeffs_t))
+        white = once(lambda: compose(stack, white_t))
         balanced = once(lambda: white() * self.white_balance_gains(coeffs_t, stack))
         views = LazyOutputs()
         views.set_lazy(VIEW_RGB, lambda: encode(relit(), coeffs_t))
@@ -293,77 +306,6 @@ class Relighter:
         views.set_lazy(VIEW_WHITE_BALANCED, lambda: encode(balanced(), coeffs_t))
         views.set_lazy(VIEW_RGB_LINEAR, lambda: relit().clamp(0.0, 1.0))
         return views
-
-
-def once(function: Callable[[], Tensor]) -> Callable[[], Tensor]:
-    """``function``, evaluated on the first call only."""
-    memo: List[Tensor] = []
-
-    def value() -> Tensor:
-        if not memo:
-            memo.append(function())
-        return memo[0]
-
-    return value
-
-
-class LazyOutputs(dict):
-    """A dict of outputs some of which are computed when first read (``set_lazy``).
-
-    Reading through ``[]``, ``get``, ``items``, ``values`` or ``pop`` computes a value once;
-    ``keys``, ``in`` and iteration do not. The viewer lists the keys (its output dropdown) and
-    reads the one or two outputs it shows.
-    """
-
-    def __init__(self, *args, **kwargs) -> None:
-        super().__init__(*args, **kwargs)
-        self._lazy: Dict[str, Callable[[], Tensor]] = {}
-
-    def set_lazy(self, key: str, function: Callable[[], Tensor]) -> None:
-        dict.__setitem__(self, key, None)
-        self._lazy[key] = function
-
-    def __getitem__(self, key):
-        function = self._lazy.pop(key, None)
-        if function is not None:
-            dict.__setitem__(self, key, function())
-        return dict.__getitem__(self, key)
-
-    def __setitem__(self, key, value) -> None:
-        self._lazy.pop(key, None)
-        dict.__setitem__(self, key, value)
-
-    def __delitem__(self, key) -> None:
-        self._lazy.pop(key, None)
-        dict.__delitem__(self, key)
-
-    def get(self, key, default=None):
-        return self[key] if key in self else default
-
-    def pop(self, key, *default):
-        if key in self:
-            value = self[key]
-            dict.__delitem__(self, key)
-            return value
-        if default:
-            return default[0]
-        raise KeyError(key)
-
-    def update(self, *args, **kwargs) -> None:
-        for key, value in dict(*args, **kwargs).items():
-            self[key] = value
-
-    def values(self):  # type: ignore[override]
-        return [self[key] for key in self]
-
-    def items(self):  # type: ignore[override]
-        return [(key, self[key]) for key in self]
-
-    def materialise(self) -> Dict[str, Tensor]:
-        return dict(self.items())
-
-    def __repr__(self) -> str:
-        return f"LazyOutputs({list(self)})"
 
 
 def compose_views(
@@ -386,83 +328,10 @@ def compose_views(
     for key, relight_coeffs in relight_keys.items():
         outputs.set_lazy(
             key,
-            lambda c=relight_coeffs: encode(torch.einsum("c,...cd->...d", c.to(stack), stack), c.to(stack)),
+            lambda c=relight_coeffs: encode(compose(stack, c), c.to(stack)),
         )
     outputs.set_lazy(VIEW_RGB_LINEAR, lambda: views[VIEW_RGB_LINEAR])
     return outputs
-
-
-# --------------------------------------------------------------------------------------------
-# the cache of primary images
-
-
-def camera_key(camera, obb_box=None) -> bytes:
-    """Bytes that identify a (single) camera's pose, intrinsics, size, model and crop box."""
-    parts = [
-        camera.camera_to_worlds,
-        camera.fx,
-        camera.fy,
-        camera.cx,
-        camera.cy,
-        camera.width.to(torch.float64),
-        camera.height.to(torch.float64),
-        camera.camera_type.to(torch.float64),
-    ]
-    if camera.distortion_params is not None:
-        parts.append(camera.distortion_params)
-    if camera.times is not None:
-        parts.append(camera.times)
-    if obb_box is not None:
-        parts.extend([obb_box.R, obb_box.T, obb_box.S])
-    return b"".join(torch.as_tensor(p).detach().to("cpu", torch.float64).contiguous().numpy().tobytes() for p in parts)
-
-
-def weights_version(module: torch.nn.Module) -> int:
-    """Changes whenever a parameter or buffer is modified in place (an optimiser step, a load)."""
-    return sum(t._version for t in module.parameters()) + sum(t._version for t in module.buffers())
-
-
-@dataclass
-class CachedView:
-    stack: Tensor
-    """Linear primary images [H, W, C, 3]."""
-    extras: Dict[str, Tensor]
-    """Outputs that do not depend on the light (depth, accumulation, ...)."""
-
-
-class PrimaryImageCache:
-    """LRU cache of a few views' primary images (the viewer renders each view at two resolutions)."""
-
-    def __init__(self, capacity: int = 4) -> None:
-        self.capacity = capacity
-        self._entries: "OrderedDict[Tuple, CachedView]" = OrderedDict()
-        self._lock = threading.Lock()
-        self.hits = 0
-        self.misses = 0
-
-    def get(self, key: Tuple) -> Optional[CachedView]:
-        with self._lock:
-            entry = self._entries.get(key)
-            if entry is None:
-                self.misses += 1
-                return None
-            self._entries.move_to_end(key)
-            self.hits += 1
-            return entry
-
-    def put(self, key: Tuple, entry: CachedView) -> None:
-        with self._lock:
-            self._entries[key] = entry
-            self._entries.move_to_end(key)
-            while len(self._entries) > self.capacity:
-                self._entries.popitem(last=False)
-
-    def clear(self) -> None:
-        with self._lock:
-            self._entries.clear()
-
-    def __len__(self) -> int:
-        return len(self._entries)
 
 
 def slider_step(maximum: float, steps: int = 200) -> float:
@@ -487,13 +356,4 @@ def weight_slider_max(relighter: Relighter, intensity_max: float = INTENSITY_RAN
     return math.ceil(top / step) * step
 
 
-__all__ = [
-    "ComposedLight",
-    "LightChoice",
-    "PrimaryImageCache",
-    "Relighter",
-    "camera_key",
-    "LazyOutputs",
-    "compose_views",
-    "weights_version",
-]
+__all__ = ["ComposedLight", "LightChoice", "Relighter", "compose_views", "slider_step", "weight_slider_max"]

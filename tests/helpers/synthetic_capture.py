@@ -99,7 +99,7 @@ def _write_png16(path: Path, linear: np.ndarray) -> None:
 
 
 def _write_srgb8(path: Path, linear: np.ndarray) -> None:
-    from fluonerf_ns.data.image_io import linear_to_srgb
+    from fluonerf_ns.spectra.srgb import linear_to_srgb
 
     path.parent.mkdir(parents=True, exist_ok=True)
     data = np.round(linear_to_srgb(np.clip(linear, 0.0, 1.0)) * 255.0).astype(np.uint8)
