@@ -306,7 +306,9 @@ def test_the_viewer_sets_up_one_panel_with_spectral_controls(pipeline, fake_view
         panel.select(source=SOURCE_LED, led_peak_nm=600.0)
         assert panel._handles["source"].value == SOURCE_LED and panel._handles["peak"].value == 600.0
         assert panel._handles["peak"].visible and panel._handles["width"].visible and not panel._handles["temperature"].visible
-        np.testing.assert_allclose([h.value for h in panel._weights], np.clip(panel.coeffs(), 0, panel._weight_max), atol=1e-9)
+        # the sliders show the fit's signed weights (a 600 nm LED on C, M, Y takes a negative share of one)
+        assert panel.coeffs().min() < 0
+        np.testing.assert_allclose([h.value for h in panel._weights], panel.coeffs(), atol=1e-9)
         outputs = pipeline.model.get_outputs_for_camera(viewer_camera(pipeline))
         assert panel.last_frame["kind"] == "full render" and "fluorescence" in outputs
     finally:
@@ -339,7 +341,7 @@ def test_typed_values_outside_a_sliders_range_never_reach_the_fit(pipeline, fake
         for field, typed in (("peak", 4.0), ("width", 0.5), ("peak", float("nan"))):
             panel._on_light_slider(field, TypedValue(panel._handles[field], typed))
         panel._on_intensity(TypedValue(panel._handles["intensity"], 40.0))
-        panel._on_weight(0, TypedValue(panel._weights[0], -1.0))
+        panel._on_weight(0, TypedValue(panel._weights[0], -2.0 * panel._weight_max))
         assert len(fitted) == 2 and panel.light.label == "blackbody 3000 K" and len(panel.ignored_inputs) == 8
         # the relighter refuses such a light whatever calls it
         with pytest.raises(ValueError, match="colour temperature 5 K is outside 1500–10000 K"):

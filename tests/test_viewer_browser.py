@@ -326,8 +326,8 @@ def test_led_slider_relights_the_view_in_the_browser(tmp_path):
                 timings[f"{name}_light_change_visible_s"] = round(changed_after, 3)
                 weights = page.weights()
                 slider_weights = np.array([page.slider_value(weight_label(p)) for p in PRIMARIES])
-                # the weight sliders follow (to their step; a signed fit's negative weight shows as 0)
-                np.testing.assert_allclose(slider_weights, np.clip(weights, 0, panel._weight_max), atol=0.03)
+                # the weight sliders follow, signed (to their step)
+                np.testing.assert_allclose(slider_weights, np.clip(weights, -panel._weight_max, panel._weight_max), atol=0.03)
                 previous = shot
                 page.keep(ARTIFACTS / f"02_{name}.png")
                 return shot, weights

@@ -276,7 +276,8 @@ class RelightingPanel(ViewerControl):
             step = slider_step(top)
             self._weights = [
                 gui.add_slider(
-                    weight_label(name), 0.0, top, step, float(np.clip(relighter.white[i], 0.0, top)),
+                    # signed: the fit may give a primary a negative share (the composed light stays >= 0)
+                    weight_label(name), -top, top, step, float(np.clip(relighter.white[i], -top, top)),
                     hint=f"Coefficient of primary {name} (moving it sets the weights by hand)",
                 )
                 for i, name in enumerate(relighter.primary_names)
@@ -367,8 +368,8 @@ class RelightingPanel(ViewerControl):
         value = float(event.target.value)
         if event.client is None:
             return
-        if not (math.isfinite(value) and 0.0 <= value <= self._weight_max):
-            self.ignored_inputs.append(f"weight {value:g} is outside 0–{self._weight_max:g}")
+        if not (math.isfinite(value) and -self._weight_max <= value <= self._weight_max):
+            self.ignored_inputs.append(f"weight {value:g} is outside ±{self._weight_max:g}")
             self._update_status(f"ignored: {self.ignored_inputs[-1]}")
             return
         with self._lock:
@@ -515,7 +516,7 @@ class RelightingPanel(ViewerControl):
                 handle.visible = name in owned
         if source != SOURCE_MANUAL:
             for handle, value in zip(self._weights, light.coeffs):
-                clipped = float(np.clip(value, 0.0, self._weight_max))
+                clipped = float(np.clip(value, -self._weight_max, self._weight_max))
                 if abs(float(handle.value) - clipped) > 1e-9:
                     handle.value = clipped
         if "plot" in self._handles:

@@ -227,7 +227,7 @@ class Relighter:
         """Coefficients (and the fit, for spectral lights) of a light choice."""
         if choice.source == SOURCE_MANUAL:
             weights = np.asarray(choice.manual_weights or self.white, np.float64).reshape(self.num_primaries)
-            return ComposedLight(np.clip(weights, 0.0, None), "hand-set weights")
+            return ComposedLight(weights.copy(), "hand-set weights")  # signed, as the fit's
         if choice.source in (SOURCE_LED, SOURCE_BLACKBODY) and not self.spectral:
             raise ValueError(f"{choice.source} needs primary spectra")
         for name in CHOICE_RANGES:  # never fit a light outside the controls' ranges (e.g. a 5 K blackbody)
