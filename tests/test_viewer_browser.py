@@ -319,9 +319,22 @@ def test_led_slider_relights_the_view_in_the_browser(tmp_path):
             def measured_change(name: str, act) -> Tuple[np.ndarray, np.ndarray]:
                 """Do ``act`` in the page, wait for the relit frame; record how long each step took."""
                 nonlocal previous
+                before = panel.last_change
                 act()
                 acted = time.monotonic()
-                shot, changed_after = page.settled(previous, resolution, timeout=10.0)
+
+                def relit_frame_started() -> bool:
+                    frame = panel.last_frame
+                    started = frame.get("finished", 0.0) - frame.get("seconds", 0.0)
+                    return panel.last_change != before and started >= panel.last_change
+
+                # the change reaches the server, then a frame that started after it is made: a camera
+                # event of the page (a resize) can put a slow CPU full render in between, whose frame,
+                # composed under the previous light, must not be taken for the relit one
+                page.wait_for(relit_frame_started, 90, f"a frame made after the {name} light change", poll=0.02)
+                waited = time.monotonic() - acted
+                shot, changed_after = page.settled(previous, resolution, timeout=30.0)
+                changed_after += waited
                 latency[name] = split_latency(acted, changed_after, panel, sent)
                 timings[f"{name}_light_change_visible_s"] = round(changed_after, 3)
                 weights = page.weights()
@@ -384,8 +397,11 @@ def test_led_slider_relights_the_view_in_the_browser(tmp_path):
     (ARTIFACTS / "report.json").write_text(json.dumps(report, indent=1))
     print("viewer browser test:", json.dumps(report["timings"]), json.dumps(report["latency_s"]), json.dumps(ratio))
 
-    # no field query for the light changes: the frames were recomposed from the cached primaries
-    assert panel.frames["full render"] == full_renders, panel.frames
+    # no field query for the light changes: the frames were recomposed from the cached primaries; a full
+    # render since can only be of a camera not rendered before (the page resized the view), never a re-query
+    rendered_before = set(panel.full_render_cameras[:full_renders])
+    assert not rendered_before & set(panel.full_render_cameras[full_renders:]), panel.frames
+    assert panel.frames["full render"] - full_renders <= 2, panel.frames  # at most one camera event (low + full res)
     assert "recomposed" in status, status
     (blue, blue_weights), (red, red_weights) = results["blue"], results["red"]
     assert not np.allclose(blue_weights, red_weights, atol=1e-3), "the LED peak did not change the weights"

@@ -155,6 +155,9 @@ class RelightingPanel(ViewerControl):
         self.live = False
         self.last_frame: Dict[str, Any] = {}
         self.frames = {"full render": 0, "recomposed": 0}
+        #: the camera (``camera_key``) of every full render, in order: a light change never adds one
+        #: for a camera already rendered (a new view, size or crop box does)
+        self.full_render_cameras: List[bytes] = []
         self._lock = threading.RLock()
         self._handles: Dict[str, Any] = {}
         self._weights: List[Any] = []
@@ -482,6 +485,8 @@ class RelightingPanel(ViewerControl):
         seconds = time.perf_counter() - start
         height, width = entry.stack.shape[:2]
         self.frames[kind] += 1
+        if kind == "full render":
+            self.full_render_cameras.append(camera_key(camera, obb_box))
         self.last_frame = {"kind": kind, "seconds": seconds, "size": (int(width), int(height)), "finished": time.monotonic()}
         self._update_status()
         return outputs
