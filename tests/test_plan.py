@@ -184,3 +184,54 @@ def test_display_channels_and_a_sensitivity_csv_camera(tmp_path):
     assert camera.fit_name is None
     np.testing.assert_allclose(camera.sensitivities, camera_sensitivities(), atol=1e-8)
     assert camera.sensitive_range_nm() == read_camera("Nikon 5100 (NPL)").sensitive_range_nm()
+
+
+def test_materials_from_reflectance_specs_csvs_and_a_synth_data_set(tmp_path):
+    """Reflective materials to score on: colour checker patches, Munsell, grey, reflectance CSVs, a generated scene."""
+    from fluonerf_ns.materials.reflectance import colour_checker_names, colour_checker_reflectance
+    from fluonerf_ns.plan.sources import read_materials
+    from fluonerf_ns.synth.config import SynthConfig
+    from fluonerf_ns.synth.generate import SynthSetup, generate
+
+    checker = read_materials(["checker"])
+    assert [m.name for m in checker] == [f"checker:{p}" for p in colour_checker_names()] and len(checker) == 24
+    assert not any(m.is_fluorescent for m in checker)
+    assert np.array_equal(np.diag(checker[1].radiance_factor_matrix()), colour_checker_reflectance(colour_checker_names()[1]))
+    grey, munsell = read_materials(["grey:0.25", "munsell:5YR 4/8"])
+    assert np.array_equal(np.diag(grey.radiance_factor_matrix()), np.full(len(WAVELENGTHS_NM), 0.25))
+    assert munsell.name == "munsell:5YR 4/8" and not munsell.is_fluorescent
+    csv = tmp_path / "paints.csv"
+    csv.write_text("wavelength_nm,red_paint,white_paint\n" + "".join(f"{w:g},{0.05 + 0.8 * (w > 600):g},0.9\n" for w in WAVELENGTHS_NM))
+    red, white = read_materials([str(csv)])
+    assert (red.name, white.name) == ("red_paint", "white_paint")
+    assert np.array_equal(np.diag(white.radiance_factor_matrix()), np.full(len(WAVELENGTHS_NM), 0.9))
+    assert np.diag(red.radiance_factor_matrix())[WAVELENGTHS_NM > 600].min() == pytest.approx(0.85)
+    dataset = generate(SynthConfig(output_dir=tmp_path / "scene", resolution=8, num_train_views=1, num_test_views=1, progress=False))
+    from_dataset = read_materials([str(dataset)])
+    assert [m.name for m in from_dataset] == [m.name for m in SynthSetup.from_dataset(dataset).scene.materials]
+    assert any(m.is_fluorescent for m in from_dataset) and any(not m.is_fluorescent for m in from_dataset)
+
+    bright = tmp_path / "bright.csv"
+    bright.write_text("wavelength_nm,glossy\n" + "".join(f"{w:g},1.3\n" for w in WAVELENGTHS_NM))
+    with pytest.raises(PlanInputError, match=r"column 'glossy': a reflectance must lie in \[0, 1\], found 1.3..1.3"):
+        read_materials([str(bright)])
+    with pytest.raises(PlanInputError, match=r"materials 'grey:2': grey reflectance '2' must be a number in \[0, 1\]"):
+        read_materials(["grey:2"])
+    with pytest.raises(PlanInputError, match="materials 'checker:mauve': colour checker .* has no unique patch 'mauve'"):
+        read_materials(["checker:mauve"])
+
+
+def test_planner_told_the_scenes_materials_picks_the_measured_best_twelve():
+    """On the generated pumpkin light stage, 12 of 16 LEDs for A, D65, LED-B3 and FL2 (the issue's check).
+
+    Scored on the scene's own materials, the planner's choice measured (oracle, 8-bit sRGB) 0.00 dB below
+    the best of all 1820 subsets, Spearman 0.943 (docs/light_fitting.md); the bounds leave margin.
+    """
+    from fluonerf_ns.plan.oracle_check import PlanOracleCheck
+    from tests.shared_data import require_shared_files
+
+    bfc = require_shared_files("bispectral", "*.BFC")
+    results = PlanOracleCheck(bispectral_dir=bfc[0].parent, num_primaries=(12,), planner_scene_materials=True).main()
+    row = results["by_k"]["12"]["objectives"]["geometric-mean"]
+    assert row["gap_db"] <= 0.5 and row["gap_db_unquantised"] <= 0.5
+    assert row["spearman"] >= 0.9

@@ -18,7 +18,7 @@ import colour
 import numpy as np
 
 from fluonerf_ns.materials.bispectral import BispectralMaterial, reflective_material
-from fluonerf_ns.spectra.grid import sd_to_grid
+from fluonerf_ns.spectra.grid import NUM_WAVELENGTHS, sd_to_grid
 
 DEFAULT_COLOUR_CHECKER = "ColorChecker N Ohta"
 DEFAULT_RECOVERY = "Jakob 2019"
@@ -120,3 +120,30 @@ def checker_material(patch: str, name: str = "", checker: str = DEFAULT_COLOUR_C
 def munsell_material(notation: str, name: str = "", method: str = DEFAULT_RECOVERY) -> BispectralMaterial:
     """A reflective material with a Munsell colour."""
     return reflective_material(name or f"munsell:{notation}", munsell_reflectance(notation, method))
+
+
+#: the forms of ``reflectance_from_spec``, for error messages
+REFLECTANCE_SPECS = "'munsell:<notation>', 'checker:<patch>' or 'grey:<value>'"
+
+
+def reflectance_from_spec(spec: str) -> np.ndarray:
+    """A reflectance [N] by spec: ``munsell:<notation>``, ``checker:<patch>`` or ``grey:<value>``."""
+    kind, _, value = spec.partition(":")
+    if kind == "munsell":
+        return munsell_reflectance(value)
+    if kind == "checker":
+        return colour_checker_reflectance(value)
+    if kind == "grey":
+        try:
+            grey = float(value)
+        except ValueError:
+            grey = float("nan")
+        if not 0.0 <= grey <= 1.0:
+            raise ValueError(f"grey reflectance {value!r} must be a number in [0, 1]")
+        return np.full(NUM_WAVELENGTHS, grey)
+    raise ValueError(f"unknown reflectance spec {spec!r}: use {REFLECTANCE_SPECS}")
+
+
+def colour_checker_materials(checker: str = DEFAULT_COLOUR_CHECKER) -> list:
+    """Every patch of a colour checker as a reflective material (``checker:<patch>``)."""
+    return [checker_material(patch, checker=checker) for patch in colour_checker_names(checker)]

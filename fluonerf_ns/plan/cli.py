@@ -25,7 +25,7 @@ def run(config: PlanConfig) -> None:
     print(f"chosen {len(plan.chosen.subset)} of {len(plan.candidates)} ({plan.search.method}): {', '.join(plan.chosen_names)}")
     print(f"{plan.config.objective} predicted error {plan.chosen.score:.3%} (all candidates {plan.all_candidates.score:.3%}, "
           f"best {len(plan.best_small.subset)} {plan.best_small.score:.3%})")
-    print(f"frames: " + ", ".join(f"{f.name} {f.frames} (x{f.relative_exposure:.2g})" for f in plan.frames))
+    print("frames: " + ", ".join(f"{f.name} {f.frames} (x{f.relative_exposure:.2g})" for f in plan.frames))
     print(f"wrote {out}/plan.md, plan.json, plan.png, primary_spectra.csv, capture_sheet.csv, sync_template.csv")
 
 

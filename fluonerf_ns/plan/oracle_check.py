@@ -28,21 +28,35 @@ import tyro
 from fluonerf_ns.eval.relighting_metrics import encode_8bit
 from fluonerf_ns.plan.objective import OBJECTIVES, SubsetEvaluator, aggregate
 from fluonerf_ns.plan.sources import read_materials
+from fluonerf_ns.spectra.srgb import linear_to_srgb
 from fluonerf_ns.spectra.fitting import LightFitConfig
 from fluonerf_ns.synth.config import SynthConfig
 from fluonerf_ns.synth.generate import SynthSetup
 from fluonerf_ns.synth.rigs import CANDIDATE_LED_PEAKS_NM, select_led_peaks
 
 
-def measured_psnr(stacks, target_images, coeffs: np.ndarray, subset: Tuple[int, ...], exposure: float) -> float:
-    """Mean over test frames of the 8-bit sRGB PSNR of the composed oracle image (dB)."""
+def _psnr(a: np.ndarray, b: np.ndarray) -> float:
+    mse = float(np.mean((a - b) ** 2))
+    return float("inf") if mse == 0 else -10.0 * np.log10(mse)
+
+
+def measured_psnr(
+    stacks, target_images, coeffs: np.ndarray, subset: Tuple[int, ...], exposure: float, quantised: bool = True
+) -> float:
+    """Mean over test frames of the sRGB PSNR of the composed oracle image (dB).
+
+    ``quantised``: on 8-bit sRGB, as ``fluonerf-oracle`` measures; else on unrounded sRGB values
+    (clipped to [0, 1]), which near 58 dB is not dominated by which pixels cross a rounding step.
+    """
     values = []
     for stack, targets in zip(stacks, target_images):
         primaries = stack[list(subset)]
         for t, truth in enumerate(targets):
             composed = np.einsum("c,chwk->hwk", coeffs[t], primaries)
-            mse = float(np.mean((encode_8bit(composed, exposure) - encode_8bit(truth, exposure)) ** 2))
-            values.append(float("inf") if mse == 0 else -10.0 * np.log10(mse))
+            if quantised:
+                values.append(_psnr(encode_8bit(composed, exposure), encode_8bit(truth, exposure)))
+            else:
+                values.append(_psnr(linear_to_srgb(np.asarray(composed, np.float64) * exposure), linear_to_srgb(np.asarray(truth, np.float64) * exposure)))
     return float(np.mean(values))
 
 
@@ -64,6 +78,8 @@ class PlanOracleCheck:
     """K values to check; the first is the reference the others' loss is measured against."""
     planner_materials: Tuple[str, ...] = ()
     """Materials the planner scores on (fluonerf-plan --materials; default: the fit's reference families)."""
+    planner_scene_materials: bool = False
+    """The planner also scores on the scene's own materials (what a user who knows them passes to fluonerf-plan --materials, e.g. a fluonerf-synth data set)."""
     light_fit: LightFitConfig = field(default_factory=LightFitConfig)
     """The fit options of the planner and the oracle."""
     seed: int = 0
@@ -90,6 +106,8 @@ class PlanOracleCheck:
         render_s = time.perf_counter() - started
         peaks = list(CANDIDATE_LED_PEAKS_NM)
         materials = read_materials(self.planner_materials) if self.planner_materials else []
+        if self.planner_scene_materials:
+            materials += list(setup.scene.materials)
         transfers = np.stack([m.transfer_matrix(setup.sensitivities) for m in materials]) if materials else None
         results: Dict = {"scene": self.scene, "materials": str(self.bispectral_dir or "parametric"),
                          "planner_materials": [m.name for m in materials] or "reference families", "resolution": self.resolution,
@@ -104,12 +122,15 @@ class PlanOracleCheck:
             subsets = list(itertools.combinations(range(len(peaks)), k))
             errors = [evaluator(s) for s in subsets]
             measured = np.array([measured_psnr(stacks, target_images, e.coeffs, s, exposure) for e, s in zip(errors, subsets)])
-            best_measured = int(np.argmax(measured))
+            unquantised = np.array([measured_psnr(stacks, target_images, e.coeffs, s, exposure, quantised=False) for e, s in zip(errors, subsets)])
+            best_measured, best_unquantised = int(np.argmax(measured)), int(np.argmax(unquantised))
             near = int(np.sum(measured >= measured[best_measured] - 0.5))
             row = {"subsets": len(subsets), "best_measured": {"leds": [peaks[i] for i in subsets[best_measured]], "psnr": float(measured[best_measured])},
-                   "within_half_db_of_best": near, "median_psnr": float(np.median(measured)), "objectives": {}}
+                   "within_half_db_of_best": near, "median_psnr": float(np.median(measured)), "objectives": {},
+                   "best_unquantised": {"leds": [peaks[i] for i in subsets[best_unquantised]], "psnr": float(unquantised[best_unquantised])}}
             print(f"\nK = {k}: {len(subsets)} subsets, median {np.median(measured):.2f} dB; best by measurement "
-                  f"{row['best_measured']['leds']} nm: {measured[best_measured]:.2f} dB ({near} subsets within 0.5 dB of it)")
+                  f"{row['best_measured']['leds']} nm: {measured[best_measured]:.2f} dB ({near} subsets within 0.5 dB of it); "
+                  f"unquantised sRGB best {row['best_unquantised']['leds']} nm: {unquantised[best_unquantised]:.2f} dB")
             for name in OBJECTIVES:
                 scores = np.array([aggregate(e.per_target, name) for e in errors])
                 chosen = int(np.argmin(scores))
@@ -118,10 +139,15 @@ class PlanOracleCheck:
                 row["objectives"][name] = {
                     "leds": [peaks[i] for i in subsets[chosen]], "predicted": float(scores[chosen]), "psnr": float(measured[chosen]),
                     "gap_db": float(measured[best_measured] - measured[chosen]), "measured_rank": rank, "spearman": rho,
+                    "psnr_unquantised": float(unquantised[chosen]), "gap_db_unquantised": float(unquantised[best_unquantised] - unquantised[chosen]),
+                    "rank_unquantised": 1 + int(np.sum(unquantised > unquantised[chosen])),
+                    "spearman_unquantised": float(scipy.stats.spearmanr(-scores, unquantised).statistic),
                 }
                 print(f"  objective {name:>14}: planner picks {row['objectives'][name]['leds']} nm, predicted {scores[chosen]:.3%}, "
                       f"measured {measured[chosen]:.2f} dB (gap to best {measured[best_measured] - measured[chosen]:.2f} dB, "
-                      f"measured rank {rank} of {len(subsets)}); Spearman(predicted, measured) = {rho:.3f}")
+                      f"measured rank {rank} of {len(subsets)}); Spearman(predicted, measured) = {rho:.3f}; unquantised "
+                      f"{unquantised[chosen]:.2f} dB, gap {unquantised[best_unquantised] - unquantised[chosen]:.2f} dB, "
+                      f"Spearman {row['objectives'][name]['spearman_unquantised']:.3f}")
             if k == 12:
                 greedy = tuple(peaks.index(p) for p in select_led_peaks(12))
                 row["generator_default"] = {"leds": [peaks[i] for i in greedy], "psnr": float(measured[subsets.index(greedy)])}

@@ -122,7 +122,7 @@ def plan_markdown(plan) -> str:
         ]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines.append("| **objective** | " + " | ".join(f"**{_pct(s['objective'])}**" for s in sets) + " |")
-    lines += [f"", f"Best {len(plan.best_small.subset)}: {', '.join(data['best_small']['primaries'])}."]
+    lines += ["", f"Best {len(plan.best_small.subset)}: {', '.join(data['best_small']['primaries'])}."]
     if search["top"]:
         lines += ["", f"## Best {len(search['top'])} subsets", "", "| objective | primaries |", "|---|---|"]
         lines += [f"| {_pct(row['objective'])} | {', '.join(row['primaries'])} |" for row in search["top"]]

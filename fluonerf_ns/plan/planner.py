@@ -49,7 +49,7 @@ class PlanConfig:
     camera: str = DEFAULT_CAMERA
     """colour-science camera name, or a sensitivity CSV (wavelength_nm,R,G,B)."""
     materials: Tuple[str, ...] = ()
-    """BFC-450 files, fluorophore CSVs or folders of them: score the fits on these materials' exact responses instead of the fit's reference families (which the report still shows)."""
+    """The materials to care about: BFC-450 files, fluorophore or reflectance CSVs, folders of them, reflectance specs (munsell:<notation>, checker:<patch>, grey:<value>, or checker for all 24 patches) or a fluonerf-synth data set (its scene's materials). The fits are then scored on these materials' exact responses instead of the fit's reference families (which the report still shows)."""
     dye_quantum_yield: float = 0.5
     """Quantum yield given to dyes read from fluorophore CSVs (the files carry none)."""
     objective: ObjectiveName = "geometric-mean"
@@ -129,7 +129,7 @@ def plan_capture(config: PlanConfig) -> CapturePlan:
     if len(set(labels)) != len(labels):
         raise PlanInputError(f"candidates: names {candidates.names} give repeated primary labels {labels}")
     k, n = _budget(config, len(candidates))
-    materials = read_materials(config.materials, config.dye_quantum_yield) if config.materials else []
+    materials = read_materials(config.materials, config.dye_quantum_yield, needed) if config.materials else []
     transfers = np.stack([m.transfer_matrix(camera.sensitivities) for m in materials]) if materials else None
     notes = []
     fit_config = config.light_fit

@@ -23,7 +23,8 @@ from typing import List, Optional, Sequence, Tuple
 import colour
 import numpy as np
 
-from fluonerf_ns.materials.bispectral import BispectralMaterial, dye_from_csv, material_from_bfc
+from fluonerf_ns.materials.bispectral import BispectralMaterial, dye_from_csv, material_from_bfc, reflective_material
+from fluonerf_ns.materials.reflectance import REFLECTANCE_SPECS, colour_checker_materials, reflectance_from_spec
 from fluonerf_ns.spectra.camera import camera_sensitivities
 from fluonerf_ns.spectra.grid import WAVELENGTH_STEP_NM, WAVELENGTHS_NM
 from fluonerf_ns.spectra.lights import (
@@ -191,22 +192,78 @@ def read_spectra(specs: Sequence[str], what: str, needed_range_nm: Optional[Tupl
     return NamedSpectra(names, np.stack(spectra), sources)
 
 
-def read_materials(specs: Sequence[str], dye_quantum_yield: float = 0.5) -> List[BispectralMaterial]:
-    """Materials from BFC-450 files, fluorophore CSVs (``wavelength_nm,excitation,emission``) or folders of them."""
+def _material_csv(path: Path, dye_quantum_yield: float, needed_range_nm) -> List[BispectralMaterial]:
+    """A fluorophore CSV (``wavelength_nm,excitation,emission``) or a reflectance CSV (one column each)."""
+    try:
+        header = path.read_text().splitlines()[0].lower()
+    except (OSError, IndexError) as error:
+        raise PlanInputError(f"materials: {path}: cannot read a header ({error})") from None
+    if "excitation" in header:
+        return [dye_from_csv(path, quantum_yield=dye_quantum_yield)]
+    names, spectra = _csv(str(path), "materials", needed_range_nm)
+    materials = []
+    for name, reflectance in zip(names, spectra):
+        if np.min(reflectance) < 0.0 or np.max(reflectance) > 1.0:
+            raise PlanInputError(
+                f"materials: {path} column {name!r}: a reflectance must lie in [0, 1], found "
+                f"{np.min(reflectance):.3g}..{np.max(reflectance):.3g} (a fluorophore CSV has 'excitation' and 'emission' columns)"
+            )
+        materials.append(reflective_material(name, reflectance))
+    return materials
+
+
+def _scene_materials(path: Path) -> List[BispectralMaterial]:
+    """The materials of a ``fluonerf-synth`` data set (its folder or its scene.json)."""
+    from fluonerf_ns.synth.generate import SynthSetup  # the scene builder is only needed here
+
+    try:
+        return list(SynthSetup.from_dataset(path).scene.materials)
+    except (OSError, ValueError) as error:
+        raise PlanInputError(f"materials: {error}") from None
+
+
+def read_materials(
+    specs: Sequence[str], dye_quantum_yield: float = 0.5, needed_range_nm: Optional[Tuple[float, float]] = None
+) -> List[BispectralMaterial]:
+    """Materials to score the fits on, from any mix of
+
+    - BFC-450 files, fluorophore CSVs (``wavelength_nm,excitation,emission``) or folders of them;
+    - reflectance CSVs (``wavelength_nm`` then one column per material, values in [0, 1], covering
+      ``needed_range_nm``);
+    - reflectance specs ``munsell:<notation>``, ``checker:<patch>``, ``grey:<value>``, or ``checker``
+      for all 24 colour checker patches;
+    - a ``fluonerf-synth`` data set (its folder or scene.json): every material of its scene.
+    """
     materials: List[BispectralMaterial] = []
     for spec in specs:
+        kind = spec.partition(":")[0]
+        if spec == "checker":
+            materials.extend(colour_checker_materials())
+            continue
+        if kind in ("munsell", "checker", "grey") and not Path(spec).exists():
+            try:
+                materials.append(reflective_material(spec, reflectance_from_spec(spec)))
+            except ValueError as error:
+                raise PlanInputError(f"materials {spec!r}: {error}") from None
+            continue
         path = Path(spec)
+        if path.name == "scene.json" or (path.is_dir() and (path / "scene.json").is_file()):
+            materials.extend(_scene_materials(path))
+            continue
         files = sorted(p for p in path.iterdir() if p.suffix.lower() in (".bfc", ".csv")) if path.is_dir() else [path]
         if not files:
             raise PlanInputError(f"materials: {path} holds no .BFC or .csv file")
         for file in files:
             if not file.is_file():
-                raise PlanInputError(f"materials: {file} not found")
+                raise PlanInputError(
+                    f"materials: {file} not found (give BFC or CSV files, folders of them, a fluonerf-synth data set, "
+                    f"'checker' or a reflectance {REFLECTANCE_SPECS})"
+                )
             try:
                 if file.suffix.lower() == ".bfc":
                     materials.append(material_from_bfc(file))
                 else:
-                    materials.append(dye_from_csv(file, quantum_yield=dye_quantum_yield))
+                    materials.extend(_material_csv(file, dye_quantum_yield, needed_range_nm))
             except (OSError, ValueError) as error:
                 raise PlanInputError(f"materials: {error}") from None
     return materials

@@ -38,8 +38,7 @@ from fluonerf_ns.materials.bispectral import (
     material_from_bfc,
     reflective_material,
 )
-from fluonerf_ns.materials.reflectance import colour_checker_reflectance, munsell_reflectance
-from fluonerf_ns.spectra.grid import NUM_WAVELENGTHS
+from fluonerf_ns.materials.reflectance import reflectance_from_spec
 from fluonerf_ns.synth import textures
 
 SCENE_NAMES = ("pumpkin", "cube-and-ball", "woodwork", "brighteners")
@@ -124,15 +123,8 @@ class MaterialLibrary:
 
     @staticmethod
     def reflectance(spec: str) -> np.ndarray:
-        """A reflectance by spec: ``munsell:<notation>``, ``checker:<patch>`` or ``grey:<value>``."""
-        kind, _, value = spec.partition(":")
-        if kind == "munsell":
-            return munsell_reflectance(value)
-        if kind == "checker":
-            return colour_checker_reflectance(value)
-        if kind == "grey":
-            return np.full(NUM_WAVELENGTHS, float(value))
-        raise ValueError(f"unknown reflectance spec {spec!r}: use 'munsell:<notation>', 'checker:<patch>' or 'grey:<value>'")
+        """A reflectance by spec (``materials.reflectance.reflectance_from_spec``)."""
+        return reflectance_from_spec(spec)
 
     def reflective(self, spec: str) -> int:
         """Id of a reflective material (see ``reflectance`` for specs)."""
