@@ -37,7 +37,7 @@ from fluonerf_ns.bench.presets import Preset, RunSpec, backbone_of, get_preset
 class Bench:
     """Benchmark fluonerf against W-NeRF and RGB-NeRF on generated scenes (error versus time)."""
 
-    preset: Literal["quick", "default", "gpu", "paper"] = "quick"
+    preset: Literal["quick", "default", "gpu", "paper", "heads"] = "quick"
     """Scenes, methods and budgets (see fluonerf_ns/bench/presets.py and docs/benchmark.md)."""
     output_dir: Path = Path("outputs/bench")
     """Data sets, runs, tables and figures go here."""

@@ -220,7 +220,31 @@ def paper() -> Preset:
     )
 
 
-PRESETS = {"quick": quick, "default": default, "gpu": gpu, "paper": paper}
+def heads() -> Preset:
+    """The default preset's display scenes and budget: free heads against structured heads (with and
+    without fluorescence) and W-NeRF, the comparison of the structured radiance model."""
+    base = default()
+    scenes = [s for s in base.scenes if s.rig == "display"]
+    runs: List[RunSpec] = []
+    for scene in scenes:
+        runs += [
+            RunSpec(scene.key, "fluonerf-cpu", "primaries", 2000),
+            RunSpec(scene.key, "fluonerf-structured-cpu", "primaries", 2000),
+            RunSpec(scene.key, "fluonerf-reflective-cpu", "primaries", 2000),
+            RunSpec(scene.key, "fluonerf-wnerf-cpu", "white", 2000),
+        ]
+    return replace(
+        base,
+        name="heads",
+        description="the default preset's 3 display scenes and budget: free vs structured vs reflectance-only heads vs W-NeRF; "
+        "~35 min on 2 free cores",
+        scenes=scenes,
+        runs=runs,
+        expected_minutes="35",
+    )
+
+
+PRESETS = {"quick": quick, "default": default, "gpu": gpu, "paper": paper, "heads": heads}
 
 
 def get_preset(name: str) -> Preset:

@@ -13,6 +13,7 @@ from nerfstudio.fields.base_field import get_normalized_directions
 from nerfstudio.fields.nerfacto_field import NerfactoField
 
 from fluonerf_ns.fields.primary_heads import PrimaryHeads
+from fluonerf_ns.fields.structured_heads import FLUORESCENCE_AMOUNTS, FLUORESCENT_RGB, PrimaryResponses, StructuredRadianceHeads
 
 PRIMARY_RGB = "primary_rgb"
 """Field output: per-primary linear radiance [R, S, C, 3]."""
@@ -36,6 +37,10 @@ def active_primaries(ray_samples: RaySamples) -> Optional[Tensor]:
 class FluoNeRFField(NerfactoField):
     """One volume density (hash grid + small MLP, as nerfacto) and C view-dependent RGB heads.
 
+    The heads are free (``PrimaryHeads``, the paper's form) or, given ``responses``, physically
+    structured (``StructuredRadianceHeads``: one spectral reflectance per point, specular, sparse
+    fluorescence, rendered through the known primaries and camera).
+
     nerfstudio's ``Field.forward`` runs ``get_density`` (nerfacto's) then ``get_outputs`` (the C heads).
     There is no per-image appearance embedding: it could absorb the light of each frame and
     break the superposition that ties frames under different lights together.
@@ -48,6 +53,10 @@ class FluoNeRFField(NerfactoField):
         num_layers_color: int = 2,
         hidden_dim_color: int = 64,
         implementation: str = "torch",
+        responses: Optional[PrimaryResponses] = None,
+        reflectance_basis_size: int = 3,
+        reflectance_basis: str = "polynomial",
+        num_dyes: int = 4,
         **kwargs,
     ) -> None:
         super().__init__(
@@ -62,20 +71,46 @@ class FluoNeRFField(NerfactoField):
         # nerfacto's constructor always builds its one RGB head; the C heads replace it, and keeping it
         # would put unused weights into every checkpoint
         del self.mlp_head
-        self.primary_heads = PrimaryHeads(
-            num_primaries,
-            in_dim=self.direction_encoding.get_out_dim() + self.geo_feat_dim,
-            num_layers=num_layers_color,
-            layer_width=hidden_dim_color,
-            implementation=implementation,
-        )
+        self.structured_heads: Optional[StructuredRadianceHeads] = None
+        if responses is not None:
+            if responses.camera_light.shape[0] != num_primaries:
+                raise ValueError(f"responses are for {responses.camera_light.shape[0]} primaries, the field has {num_primaries}")
+            self.structured_heads = StructuredRadianceHeads(
+                responses,
+                geo_dim=self.geo_feat_dim,
+                direction_dim=self.direction_encoding.get_out_dim(),
+                num_layers=num_layers_color,
+                layer_width=hidden_dim_color,
+                basis_size=reflectance_basis_size,
+                basis_kind=reflectance_basis,
+                num_dyes=num_dyes,
+                implementation=implementation,
+            )
+        else:
+            self.primary_heads = PrimaryHeads(
+                num_primaries,
+                in_dim=self.direction_encoding.get_out_dim() + self.geo_feat_dim,
+                num_layers=num_layers_color,
+                layer_width=hidden_dim_color,
+                implementation=implementation,
+            )
 
     def get_outputs(  # type: ignore[override]
         self, ray_samples: RaySamples, density_embedding: Optional[Tensor] = None
     ) -> Dict[str, Tensor]:
-        """Per-primary radiance [R, S, C, 3] (see ``PrimaryHeads``) of the density's features."""
+        """Per-primary radiance [R, S, C, 3] of the density's features (structured heads: also the
+        fluorescent part and the dye amounts)."""
         assert density_embedding is not None
         directions = get_normalized_directions(ray_samples.frustums.directions)
         encoded = self.direction_encoding(directions.reshape(-1, 3)).view(*directions.shape[:-1], -1)
-        features = torch.cat([encoded, density_embedding.view(*directions.shape[:-1], -1)], dim=-1)
+        geo = density_embedding.view(*directions.shape[:-1], -1)
+        if self.structured_heads is not None:
+            # every primary's response comes from the same few numbers per point: nothing to skip
+            heads = self.structured_heads(geo, encoded)
+            outputs = {PRIMARY_RGB: heads["radiance"]}
+            for key in (FLUORESCENT_RGB, FLUORESCENCE_AMOUNTS):
+                if key in heads:
+                    outputs[key] = heads[key]
+            return outputs
+        features = torch.cat([encoded, geo], dim=-1)
         return {PRIMARY_RGB: self.primary_heads(features, active_primaries(ray_samples))}

@@ -19,7 +19,13 @@ from nerfstudio.plugins.types import MethodSpecification
 from fluonerf_ns.baselines.data import RGBNeRFDataParserConfig, WNeRFDataParserConfig
 from fluonerf_ns.baselines.rgbnerf import RGBNeRFModelConfig, RGBNeRFVanillaModelConfig
 from fluonerf_ns.baselines.wnerf import WNeRFModelConfig, WNeRFVanillaModelConfig
-from fluonerf_ns.method_configs.fluonerf_configs import fluonerf_config, fluonerf_cpu_config, fluonerf_vanilla_config
+from fluonerf_ns.method_configs.fluonerf_configs import (
+    fluonerf_config,
+    fluonerf_cpu_config,
+    fluonerf_reflective_cpu_config,
+    fluonerf_structured_cpu_config,
+    fluonerf_vanilla_config,
+)
 
 
 def _as(config_class, source):
@@ -64,6 +70,8 @@ ALL_CONFIGS = {
     "fluonerf": fluonerf_config,
     "fluonerf-cpu": fluonerf_cpu_config,
     "fluonerf-vanilla": fluonerf_vanilla_config,
+    "fluonerf-structured-cpu": fluonerf_structured_cpu_config,
+    "fluonerf-reflective-cpu": fluonerf_reflective_cpu_config,
     "fluonerf-wnerf": wnerf_config,
     "fluonerf-wnerf-cpu": wnerf_cpu_config,
     "fluonerf-wnerf-vanilla": wnerf_vanilla_config,

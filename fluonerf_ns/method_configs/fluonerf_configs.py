@@ -4,6 +4,8 @@ plus per-light metrics in ``ns-eval``'s JSON (``fluonerf_ns.eval.pipeline``), as
 
 from __future__ import annotations
 
+import copy
+
 from nerfstudio.cameras.camera_optimizers import CameraOptimizerConfig
 from nerfstudio.configs.base_config import ViewerConfig
 from nerfstudio.data.datamanagers.base_datamanager import VanillaDataManager, VanillaDataManagerConfig
@@ -119,6 +121,22 @@ fluonerf_vanilla_config = _trainer(
     mixed_precision=False,
 )
 
+
+
+def _heads(base: TrainerConfig, method_name: str, **model_options) -> TrainerConfig:
+    """A copy of a fluonerf config with other head options (everything else the same, for comparisons)."""
+    config = copy.deepcopy(base)
+    config.method_name = method_name
+    for name, value in model_options.items():
+        setattr(config.pipeline.model, name, value)
+    return config
+
+
+# structured heads (one spectral reflectance per point, specular, sparse fluorescence); the same with
+# fluorescence switched off is the wavelength-preserving relighting model (NeRD-like), a baseline
+fluonerf_structured_cpu_config = _heads(fluonerf_cpu_config, "fluonerf-structured-cpu", head_type="structured")
+fluonerf_reflective_cpu_config = _heads(fluonerf_cpu_config, "fluonerf-reflective-cpu", head_type="structured", num_dyes=0)
+
 fluonerf_method = MethodSpecification(
     config=fluonerf_config,
     description="FluoNeRF: one shared density, one RGB head per primary light, superposition in the loss (fast)",
@@ -129,4 +147,12 @@ fluonerf_cpu_method = MethodSpecification(
 fluonerf_vanilla_method = MethodSpecification(
     config=fluonerf_vanilla_config,
     description="FluoNeRF with the paper's network (8x256 MLP, positional encoding, coarse + fine)",
+)
+fluonerf_structured_cpu_method = MethodSpecification(
+    config=fluonerf_structured_cpu_config,
+    description="FluoNeRF (CPU size) with structured heads: one spectral reflectance per point through the known primaries and camera, specular, sparse fluorescence",
+)
+fluonerf_reflective_cpu_method = MethodSpecification(
+    config=fluonerf_reflective_cpu_config,
+    description="Reflectance-only baseline (CPU size): structured heads without fluorescence, the wavelength-preserving relighting model",
 )

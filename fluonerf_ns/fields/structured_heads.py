@@ -1,0 +1,171 @@
+"""A physically structured radiance head: one spectral reflectance per point, seen through every primary.
+
+For a point with spectral reflectance R(λ), the camera's response k under primary c (a light of
+spectrum L_c, camera sensitivity S_k) is ∫ R(λ) S_k(λ) L_c(λ) dλ. With the primaries' spectra and
+the camera known (both are in the data set), the C responses of a reflective point follow from ONE
+reflectance, so every image teaches it, whatever primary lit it. Three terms, each linear in the
+light (superposition, head skipping and the viewer's recomposition stay exact):
+
+- diffuse reflection: R(λ) = sigmoid(Σ_b β_b φ_b(λ)) with B smooth basis functions φ_b (bounded in
+  [0, 1]; with a quadratic polynomial this is Jakob & Hanika's smooth spectra), per point from the
+  density's features;
+- specular reflection: s(x, d) ≥ 0, view-dependent, keeping each light's own colour (the response
+  of a white reflector under that primary);
+- fluorescence: a few scene-wide dyes (a scene holds a handful) with learned non-negative absorption
+  a_j(λ) and emission e_j(λ) spectra, and per-point amounts f_j(x) ≥ 0 (kept sparse by the model's
+  penalty): response f_j · (∫ a_j L_c) · (∫ e_j S_k).
+
+A learned gain per camera channel absorbs the data set's exposure and any mismatch of the camera's
+overall channel scale. The output has the free heads' form: radiance [R, S, C, 3] in head units
+(the image under primary c at its coefficient scale).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Dict, Optional
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from nerfstudio.field_components.mlp import MLP
+
+from fluonerf_ns.spectra.grid import WAVELENGTH_STEP_NM, WAVELENGTHS_NM
+
+#: field outputs of the structured head beside the radiance
+FLUORESCENCE_AMOUNTS = "fluorescence_amounts"
+"""[R, S, J] per-point dye amounts (for the sparsity penalty)."""
+FLUORESCENT_RGB = "fluorescent_rgb"
+"""[R, S, C, 3] the fluorescent part of the radiance (the viewer's fluorescence view)."""
+
+
+def smooth_basis(num_functions: int, kind: str = "polynomial", low_nm: float = 360.0, high_nm: float = 760.0) -> np.ndarray:
+    """[B, N] smooth functions of wavelength on the grid; a reflectance is sigmoid(Σ_b β_b φ_b).
+
+    - 'polynomial': Legendre polynomials of degree 0..B-1 over [low_nm, high_nm]. With B = 3 this is
+      Jakob & Hanika's (2019) sigmoid-quadratic model, which reaches every sRGB colour with smooth,
+      bounded spectra; a larger B adds detail. Few functions tie every primary's response of a point
+      together, so every frame teaches all of them.
+    - 'gaussian': a constant and B-1 Gaussian bumps evenly spaced over the range (width = spacing).
+    """
+    if num_functions < 1:
+        raise ValueError(f"the reflectance basis needs at least one function, got {num_functions}")
+    x = np.clip((WAVELENGTHS_NM - low_nm) / (high_nm - low_nm) * 2.0 - 1.0, -1.0, 1.0)
+    if kind == "polynomial":
+        return np.stack([np.polynomial.legendre.Legendre.basis(b)(x) for b in range(num_functions)])
+    if kind == "gaussian":
+        basis = [np.ones_like(WAVELENGTHS_NM)]
+        if num_functions > 1:
+            centres = np.linspace(low_nm, high_nm, num_functions - 1)
+            width = (high_nm - low_nm) / max(num_functions - 2, 1)
+            basis += [np.exp(-0.5 * ((WAVELENGTHS_NM - c) / width) ** 2) for c in centres]
+        return np.stack(basis)
+    raise ValueError(f"unknown reflectance basis {kind!r}: 'polynomial' or 'gaussian'")
+
+
+@dataclass(frozen=True)
+class PrimaryResponses:
+    """What the structured head needs of the data set: the primaries' spectra and the camera.
+
+    ``camera_light[c, k, λ] = coeff_scale_c · S_k(λ) · L_c(λ) · Δλ``, normalised so that a white
+    reflector's largest response is 1 (the learned gain carries the exposure).
+    """
+
+    camera_light: np.ndarray
+    """[C, 3, N]"""
+    light: np.ndarray
+    """[C, N] the primaries at their coefficient scale, normalised as ``camera_light``."""
+    camera: np.ndarray
+    """[3, N] the camera's sensitivities (largest value 1)."""
+
+    @classmethod
+    def from_spectra(cls, primary_spectra: np.ndarray, sensitivities: np.ndarray, coeff_scale: np.ndarray) -> "PrimaryResponses":
+        light = np.asarray(primary_spectra, np.float64) * np.asarray(coeff_scale, np.float64)[:, None]
+        sensitivities = np.asarray(sensitivities, np.float64)
+        camera_light = sensitivities[None, :, :] * light[:, None, :] * WAVELENGTH_STEP_NM
+        white = camera_light.sum(axis=-1).max()
+        if not np.isfinite(white) or white <= 0:
+            raise ValueError("the camera sees none of the primaries' light: the structured head needs primaries the camera responds to")
+        return cls(camera_light / white, light / white, sensitivities)
+
+
+class StructuredRadianceHeads(nn.Module):
+    """Diffuse spectral reflectance + specular + sparse fluorescence, rendered through C primaries.
+
+    Args:
+        responses: the primaries and camera (``PrimaryResponses``).
+        geo_dim: width of the density's features (view-independent terms read only these).
+        direction_dim: width of the direction encoding (the specular term reads it too).
+        num_layers, layer_width: the MLPs' size.
+        basis_size: B, smooth functions of the reflectance (``smooth_basis``).
+        num_dyes: J, scene-wide fluorescent dyes (0: reflectance only, the wavelength-preserving model).
+        implementation: nerfstudio MLP implementation.
+        basis_kind: 'polynomial' or 'gaussian' (``smooth_basis``).
+    """
+
+    def __init__(
+        self,
+        responses: PrimaryResponses,
+        geo_dim: int,
+        direction_dim: int,
+        num_layers: int = 2,
+        layer_width: int = 64,
+        basis_size: int = 3,
+        num_dyes: int = 4,
+        implementation: str = "torch",
+        basis_kind: str = "polynomial",
+    ) -> None:
+        super().__init__()
+        self.num_primaries = responses.camera_light.shape[0]
+        self.num_dyes = num_dyes
+        basis = torch.tensor(smooth_basis(basis_size, basis_kind), dtype=torch.float32)
+        self.register_buffer("basis", basis, persistent=False)  # [B, N]
+        camera_light = torch.tensor(responses.camera_light, dtype=torch.float32)
+        self.register_buffer("camera_light", camera_light, persistent=False)  # [C, 3, N]
+        self.register_buffer("white", camera_light.sum(-1), persistent=False)  # [C, 3]
+        self.register_buffer("light", torch.tensor(responses.light, dtype=torch.float32), persistent=False)  # [C, N]
+        self.register_buffer("camera", torch.tensor(responses.camera, dtype=torch.float32), persistent=False)  # [3, N]
+        self.log_gain = nn.Parameter(torch.zeros(3))
+        outputs = basis_size + num_dyes
+        self.diffuse = MLP(in_dim=geo_dim, num_layers=num_layers, layer_width=layer_width, out_dim=outputs,
+                           activation=nn.ReLU(), out_activation=None, implementation=implementation)
+        self.specular = MLP(in_dim=geo_dim + direction_dim, num_layers=num_layers, layer_width=layer_width, out_dim=1,
+                            activation=nn.ReLU(), out_activation=None, implementation=implementation)
+        if num_dyes:
+            # dyes start as broad absorbers in the blue/violet emitting across the visible
+            ex = np.stack([np.exp(-0.5 * ((WAVELENGTHS_NM - (380.0 + 40.0 * j)) / 40.0) ** 2) for j in range(num_dyes)])
+            em = np.stack([np.exp(-0.5 * ((WAVELENGTHS_NM - (480.0 + 50.0 * j)) / 50.0) ** 2) for j in range(num_dyes)])
+            self.absorption_logits = nn.Parameter(torch.tensor(np.log(np.expm1(np.maximum(ex, 1e-3))), dtype=torch.float32))
+            self.emission_logits = nn.Parameter(torch.tensor(np.log(np.expm1(np.maximum(em, 1e-3))), dtype=torch.float32))
+        self.softplus = nn.Softplus()
+
+    def dye_spectra(self) -> Dict[str, Tensor]:
+        """The dyes' absorption and emission spectra [J, N] (non-negative), for plots."""
+        if not self.num_dyes:
+            return {}
+        return {"absorption": self.softplus(self.absorption_logits), "emission": self.softplus(self.emission_logits)}
+
+    def forward(self, geo_features: Tensor, encoded_directions: Tensor) -> Dict[str, Tensor]:
+        """Radiance [R, S, C, 3] (and the fluorescent part, and the dye amounts) from per-sample features."""
+        shape = geo_features.shape[:-1]
+        geo = geo_features.reshape(-1, geo_features.shape[-1])
+        gain = torch.exp(self.log_gain)
+        diffuse_out = self.diffuse(geo).float()
+        reflectance = torch.sigmoid(diffuse_out[:, : self.basis.shape[0]] @ self.basis)  # [P, N] in [0, 1]
+        radiance = torch.einsum("pn,ckn->pck", reflectance, self.camera_light)
+        shine = self.softplus(self.specular(torch.cat([geo, encoded_directions.reshape(len(geo), -1)], dim=-1)).float())
+        radiance = radiance + shine[:, :, None] * self.white[None]
+        outputs: Dict[str, Tensor] = {}
+        if self.num_dyes:
+            amounts = self.softplus(diffuse_out[:, self.basis.shape[0] :])  # [P, J]
+            spectra = self.dye_spectra()
+            absorbed = spectra["absorption"] @ self.light.T * WAVELENGTH_STEP_NM  # [J, C]
+            emitted = spectra["emission"] @ self.camera.T * WAVELENGTH_STEP_NM  # [J, 3]
+            emitted = emitted / emitted.sum(-1, keepdim=True).clamp_min(1e-8)  # the amount carries the scale
+            fluorescent = torch.einsum("pj,jc,jk->pck", amounts, absorbed, emitted)
+            radiance = radiance + fluorescent
+            outputs[FLUORESCENT_RGB] = (fluorescent * gain).view(*shape, self.num_primaries, 3)
+            outputs[FLUORESCENCE_AMOUNTS] = amounts.view(*shape, self.num_dyes)
+        outputs["radiance"] = (radiance * gain).view(*shape, self.num_primaries, 3)
+        return outputs

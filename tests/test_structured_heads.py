@@ -1,0 +1,118 @@
+"""Structured radiance heads: the responses are the physics' integrals, linear in the light, refused without spectra."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from fluonerf_ns.fields.structured_heads import (
+    FLUORESCENCE_AMOUNTS,
+    FLUORESCENT_RGB,
+    PrimaryResponses,
+    StructuredRadianceHeads,
+    smooth_basis,
+)
+from fluonerf_ns.lights.compose import compose
+from fluonerf_ns.lights.errors import FluoNeRFDataError
+from fluonerf_ns.spectra.camera import camera_sensitivities
+from fluonerf_ns.spectra.grid import WAVELENGTH_STEP_NM, WAVELENGTHS_NM
+from fluonerf_ns.spectra.lights import display_light
+from tests.test_model import make_pipeline, with_coeffs
+from tests.tiny_dataset import write_tiny_dataset
+
+PRIMARIES = np.stack([display_light(p) for p in "CMY"])
+SCALE = np.array([1.0, 0.5, 2.0])
+
+
+def _zeroed(module: torch.nn.Module, bias: float = 0.0) -> None:
+    for name, parameter in module.named_parameters():
+        torch.nn.init.constant_(parameter, bias if name.endswith("bias") else 0.0)
+
+
+def test_responses_are_the_integrals_of_reflectance_specular_and_dyes():
+    """With the MLPs' outputs pinned, the heads' radiance equals the spectral integrals computed here in numpy."""
+    sensitivities = camera_sensitivities()
+    responses = PrimaryResponses.from_spectra(PRIMARIES, sensitivities, SCALE)
+    heads = StructuredRadianceHeads(responses, geo_dim=5, direction_dim=4, num_layers=2, layer_width=8, basis_size=6, num_dyes=2)
+    _zeroed(heads.diffuse)  # every output 0: reflectance sigmoid(0) = 0.5, dye amounts softplus(0) = ln 2
+    _zeroed(heads.specular, bias=-30.0)  # no specular (softplus(-30) ≈ 1e-13)
+    with torch.no_grad():
+        heads.log_gain.copy_(torch.log(torch.tensor([1.0, 2.0, 0.5])))
+    out = heads(torch.randn(4, 3, 5), torch.randn(4, 3, 4))
+    assert out["radiance"].shape == (4, 3, 3, 3) and out[FLUORESCENCE_AMOUNTS].shape == (4, 3, 2)
+
+    light = PRIMARIES * SCALE[:, None]
+    camera_light = sensitivities[None] * light[:, None] * WAVELENGTH_STEP_NM  # [C, 3, N]
+    white = camera_light.sum(-1)
+    diffuse = 0.5 * white / white.max()
+    absorption = np.log1p(np.exp(heads.absorption_logits.detach().double().numpy()))
+    emission = np.log1p(np.exp(heads.emission_logits.detach().double().numpy()))
+    absorbed = absorption @ (light / white.max()).T * WAVELENGTH_STEP_NM  # [J, C]
+    emitted = emission @ sensitivities.T * WAVELENGTH_STEP_NM
+    emitted /= emitted.sum(-1, keepdims=True)
+    fluorescent = np.log(2.0) * np.einsum("jc,jk->ck", absorbed, emitted)
+    gain = np.array([1.0, 2.0, 0.5])
+    expected = (diffuse + fluorescent) * gain
+    np.testing.assert_allclose(out["radiance"][2, 1].detach().double().numpy(), expected, rtol=2e-5, atol=1e-9)
+    np.testing.assert_allclose(out[FLUORESCENT_RGB][0, 0].detach().double().numpy(), fluorescent * gain, rtol=2e-5, atol=1e-9)
+
+
+def test_reflectance_only_heads_and_the_basis():
+    responses = PrimaryResponses.from_spectra(PRIMARIES, camera_sensitivities(), np.ones(3))
+    heads = StructuredRadianceHeads(responses, geo_dim=5, direction_dim=4, num_dyes=0)
+    out = heads(torch.randn(2, 3, 5), torch.randn(2, 3, 4))
+    assert set(out) == {"radiance"} and torch.all(out["radiance"] >= 0)
+    # 3 polynomials span {1, x, x²}: Jakob & Hanika's sigmoid-quadratic spectra
+    polynomial = smooth_basis(3)
+    x = np.clip((WAVELENGTHS_NM - 360.0) / 400.0 * 2.0 - 1.0, -1.0, 1.0)
+    monomials = np.stack([np.ones_like(x), x, x**2])
+    solution, *_ = np.linalg.lstsq(polynomial.T, monomials.T, rcond=None)
+    np.testing.assert_allclose(polynomial.T @ solution, monomials.T, atol=1e-12)
+    gaussian = smooth_basis(8, "gaussian")
+    assert gaussian.shape == (8, len(WAVELENGTHS_NM)) and np.all(gaussian[0] == 1.0)
+    assert WAVELENGTHS_NM[np.argmax(gaussian[1])] == 360.0 and WAVELENGTHS_NM[np.argmax(gaussian[-1])] == 760.0
+    with pytest.raises(ValueError, match="at least one function, got 0"):
+        smooth_basis(0)
+    with pytest.raises(ValueError, match="unknown reflectance basis 'fourier'"):
+        smooth_basis(3, "fourier")
+    dark = np.zeros_like(PRIMARIES)
+    with pytest.raises(ValueError, match="the camera sees none of the primaries' light"):
+        PrimaryResponses.from_spectra(dark, camera_sensitivities(), np.ones(3))
+
+
+def test_structured_model_composes_exactly_and_trains(tmp_path):
+    """Superposition stays exact (rgb = Σ a_c · primary_c for any a), and a few steps stay finite."""
+    pipe = make_pipeline(write_tiny_dataset(tmp_path / "scene"), head_type="structured")
+    assert pipe.model.field.structured_heads is not None and not hasattr(pipe.model.field, "primary_heads")
+    optimizer = torch.optim.Adam(pipe.model.parameters(), lr=1e-2)
+    pipe.train()
+    for step in range(5):
+        _, loss_dict, _ = pipe.get_train_loss_dict(step)
+        assert "fluorescence_sparsity" in loss_dict
+        loss = sum(loss_dict.values())
+        assert torch.isfinite(loss)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    model = pipe.model.eval()
+    camera = pipe.datamanager.eval_dataset.cameras[0:1]
+    stack = model.render_primary_images(camera)
+    for coeffs in ([0.3, 1.2, 0.7], [1.0, -0.4, 0.2]):
+        outputs = model.get_outputs_for_camera(with_coeffs(camera, coeffs))
+        torch.testing.assert_close(outputs["rgb_linear"], compose(stack.permute(1, 2, 0, 3), torch.tensor(coeffs)), rtol=1e-5, atol=1e-7)
+        assert outputs["fluorescence_linear"].shape == outputs["rgb_linear"].shape
+
+
+def test_structured_heads_need_primary_spectra(tmp_path):
+    def edit(meta):
+        del meta["primary_spectra"]
+        meta["frames"][-1]["light"] = [0.5, 0.5, 0.5]
+
+    root = write_tiny_dataset(tmp_path / "scene", edit=edit)
+    with pytest.raises(FluoNeRFDataError) as error:
+        make_pipeline(root, head_type="structured")
+    assert str(error.value) == (
+        "--pipeline.model.head-type structured renders each point's reflectance through the primaries' spectra: "
+        "the data set gives no 'primary_spectra' (add them, or keep head-type free)"
+    )
