@@ -23,7 +23,7 @@ overall channel scale. The output has the free heads' form: radiance [R, S, C, 3
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Dict, Optional
+from typing import Dict
 
 import numpy as np
 import torch
