@@ -116,3 +116,24 @@ def test_structured_heads_need_primary_spectra(tmp_path):
         "--pipeline.model.head-type structured renders each point's reflectance through the primaries' spectra: "
         "the data set gives no 'primary_spectra' (add them, or keep head-type free)"
     )
+
+
+def test_learned_dyes_are_plotted_and_free_heads_have_none(tmp_path):
+    from fluonerf_ns.render.dyes import DyePlotError, learned_dyes, write_dyes
+    from fluonerf_ns.spectra.lights import read_spectra_csv
+
+    root = write_tiny_dataset(tmp_path / "scene")
+    pipe = make_pipeline(root, head_type="structured", num_dyes=2)
+    model = pipe.model.eval()
+    dyes = learned_dyes(model, pipe.datamanager.eval_dataset.cameras[0:1])
+    assert dyes.absorption.shape == dyes.emission.shape == (2, len(WAVELENGTHS_NM))
+    assert np.allclose(dyes.absorption.max(1), 1.0) and np.isclose(dyes.share.sum(), 1.0)
+    # the initial dyes: absorption peaks at 380 and 420 nm, emission at 480 and 530 nm
+    assert dyes.peaks_nm == [(380.0, 480.0), (420.0, 530.0)]
+    csv, png = write_dyes(dyes, tmp_path / "dyes")
+    names, spectra = read_spectra_csv(csv)
+    assert names == ["dye0_absorption", "dye0_emission", "dye1_absorption", "dye1_emission"]
+    np.testing.assert_allclose(spectra[3], dyes.emission[1], atol=1e-6)
+    assert png.stat().st_size > 0 and not list((tmp_path / "dyes").glob("*.tmp"))
+    with pytest.raises(DyePlotError, match=r"this model learned no dyes: .* \(the model has head_type='free', num_dyes=4\)"):
+        learned_dyes(make_pipeline(root).model)

@@ -389,3 +389,25 @@ def test_a_model_without_primary_spectra_gets_weights_and_a_note(tmp_path, fake_
     assert SOURCE_LED not in panel._handles["source"].options
     outputs = pipeline.model.get_outputs_for_camera(viewer_camera(pipeline))
     assert outputs["fluorescence"].shape == outputs["rgb"].shape
+
+
+def test_structured_heads_give_a_physical_fluorescence_view(tmp_path):
+    """With learned dyes the fluorescence view is the model's fluorescent term under the panel's light."""
+    pipe = make_pipeline(write_tiny_dataset(tmp_path / "scene"), head_type="structured", num_dyes=2)
+    model = pipe.model.eval()
+    panel = model.relighting_panel
+    panel.attach(model)
+    camera = viewer_camera(pipe)
+    light = panel.set_choice(source=SOURCE_LED, led_peak_nm=450.0)
+    shown = model.get_outputs_for_camera(camera)
+    recomposed = model.get_outputs_for_camera(camera)  # a second frame comes from the cache
+    assert panel.last_frame["kind"] == "recomposed"
+    with_light = copy.deepcopy(camera)
+    with_light.metadata = {COEFFS_KEY: torch.tensor(np.asarray(light.coeffs)[None], dtype=torch.float32)}
+    reference = model.get_outputs_for_camera(with_light)  # the model's own render under those coefficients
+    torch.testing.assert_close(shown[VIEW_FLUORESCENCE], reference["fluorescence"], rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(recomposed[VIEW_FLUORESCENCE], reference["fluorescence"], rtol=1e-5, atol=1e-6)
+    # another light changes it: it is recomposed, not a cached extra
+    panel.set_choice(source=SOURCE_LED, led_peak_nm=620.0)
+    assert not torch.allclose(model.get_outputs_for_camera(camera)[VIEW_FLUORESCENCE], shown[VIEW_FLUORESCENCE])
+    assert "fluorescent_primary_linear" not in shown and "dye_amounts" in shown

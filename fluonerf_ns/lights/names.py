@@ -9,6 +9,8 @@ from fluonerf_ns.lights.errors import FluoNeRFDataError
 
 #: the C linear per-primary images, [..., C*3], returned inside ``LightingMixin.primary_stack()``
 PRIMARY_STACK = "primary_linear"
+#: the fluorescent part of each primary image [..., C*3] (structured heads with dyes), beside PRIMARY_STACK
+FLUORESCENT_STACK = "fluorescent_primary_linear"
 
 
 def safe_name(name: str) -> str:

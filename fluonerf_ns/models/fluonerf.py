@@ -22,6 +22,7 @@ from fluonerf_ns.fields.fluonerf_field import DENSITY, PRIMARY_RGB, FluoNeRFFiel
 from fluonerf_ns.fields.structured_heads import FLUORESCENCE_AMOUNTS, FLUORESCENT_RGB, PrimaryResponses
 from fluonerf_ns.lights.compose import compose
 from fluonerf_ns.lights.errors import FluoNeRFDataError
+from fluonerf_ns.lights.names import FLUORESCENT_STACK
 from fluonerf_ns.models.lighting import LightingMixin, LightingModelConfig, active_rays_for, refuse_unused_options
 from fluonerf_ns.models.superposition import render_primaries
 
@@ -157,8 +158,12 @@ class FluoNeRFModel(LightingMixin, NerfactoModel):
 
     def fluorescence_outputs(self, fluorescent_primaries: torch.Tensor, coeffs: torch.Tensor) -> Dict[str, torch.Tensor]:
         """The learned fluorescent part of the image under the rays' light (linear and displayed)."""
-        linear = compose(fluorescent_primaries / self.coeff_scale.to(fluorescent_primaries)[:, None], coeffs)
-        return {"fluorescence_linear": linear, "fluorescence": self.encode_for_display(linear, coeffs)}
+        primaries = fluorescent_primaries / self.coeff_scale.to(fluorescent_primaries)[:, None]
+        linear = compose(primaries, coeffs)
+        outputs = {"fluorescence_linear": linear, "fluorescence": self.encode_for_display(linear, coeffs)}
+        if self._return_primary_stack:  # the viewer's panel recomposes the physical fluorescence view from it
+            outputs[FLUORESCENT_STACK] = primaries.reshape(primaries.shape[0], -1)
+        return outputs
 
     def get_outputs(self, ray_bundle: RayBundle) -> Dict[str, torch.Tensor]:
         if self.training:

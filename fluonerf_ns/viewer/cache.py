@@ -43,6 +43,8 @@ class CachedView:
     """Linear primary images [H, W, C, 3]."""
     extras: Dict[str, Tensor]
     """Outputs that do not depend on the light (depth, accumulation, ...)."""
+    fluorescent: Optional[Tensor] = None
+    """The fluorescent part of each primary image [H, W, C, 3] (structured heads with dyes), else None."""
 
 
 class PrimaryImageCache:

@@ -36,7 +36,7 @@ from nerfstudio.viewer.viewer_elements import ViewerControl
 from fluonerf_ns.dataparsers.fluonerf_dataparser import COEFFS_KEY
 from fluonerf_ns.lights.compose import unpack_primary_stack
 from fluonerf_ns.lights.context import LightContext
-from fluonerf_ns.lights.names import PRIMARY_STACK, output_name
+from fluonerf_ns.lights.names import FLUORESCENT_STACK, PRIMARY_STACK, output_name
 from fluonerf_ns.spectra.display_transform import DisplayTransform, DisplayTransformConfig
 from fluonerf_ns.spectra.grid import WAVELENGTHS_NM
 from fluonerf_ns.viewer.cache import CachedView, PrimaryImageCache, camera_key, weights_version
@@ -56,7 +56,7 @@ from fluonerf_ns.viewer.relight import (
     slider_step,
     weight_slider_max,
 )
-from fluonerf_ns.viewer.views import VIEW_RGB, VIEW_RGB_LINEAR
+from fluonerf_ns.viewer.views import VIEW_FLUORESCENCE, VIEW_RGB, VIEW_RGB_LINEAR
 
 if TYPE_CHECKING:
     from nerfstudio.viewer.viewer import Viewer
@@ -91,8 +91,9 @@ def weight_label(primary: str) -> str:
 
 
 VIEWS_HELP = (
-    "**Views** (Control tab, *Output type*): `rgb` the relit view; `fluorescence` a heuristic, "
-    "not a physical fluorescence term: |relit − WB(white)|, where the relit view departs from a "
+    "**Views** (Control tab, *Output type*): `rgb` the relit view; `fluorescence` the model's own "
+    "fluorescent term under the light for structured heads with dyes (`--pipeline.model.head-type "
+    "structured`), otherwise a heuristic, not a physical fluorescence term: |relit − WB(white)|, where the relit view departs from a "
     "white balance of the white-light view (`white_light`, balanced: `white_balanced`). "
     "Fluorescent surfaces light up, but so do strongly coloured reflectors (e.g. an orange box "
     "under a warm light); `primary_<name>` one primary alone. **Colours**: sRGB through the "
@@ -193,7 +194,11 @@ class RelightingPanel(ViewerControl):
         self._relight_keys = {
             output_name("rgb", name): model.relight_coeffs[i].detach().cpu() for i, name in enumerate(model.relight_names)
         }
-        self._composed_keys = {VIEW_RGB, VIEW_RGB_LINEAR, PRIMARY_STACK, *self._primary_keys, *self._relight_keys}
+        # outputs that depend on the light are recomposed, never cached as extras
+        self._composed_keys = {
+            VIEW_RGB, VIEW_RGB_LINEAR, PRIMARY_STACK, FLUORESCENT_STACK, VIEW_FLUORESCENCE, "fluorescence_linear",
+            *self._primary_keys, *self._relight_keys,
+        }
         self.choice = LightChoice(manual_weights=tuple(self.relighter.white))
         self.light = self.relighter.light(self.choice)
         self.display = getattr(model, "display_transform", None)
@@ -454,7 +459,10 @@ class RelightingPanel(ViewerControl):
             outputs = model.field_outputs_for_camera(camera, obb_box=obb_box)
         stack = unpack_primary_stack(outputs[PRIMARY_STACK], model.num_primaries)
         extras = {k: v for k, v in outputs.items() if k not in self._composed_keys}
-        entry = CachedView(stack, extras)
+        fluorescent = outputs.get(FLUORESCENT_STACK)
+        if fluorescent is not None:
+            fluorescent = unpack_primary_stack(fluorescent, model.num_primaries)
+        entry = CachedView(stack, extras, fluorescent)
         self.cache.put(key, entry)
         return entry
 
@@ -475,7 +483,9 @@ class RelightingPanel(ViewerControl):
         hits = self.cache.hits
         entry = self.primary_images(model, camera, obb_box)
         kind = "recomposed" if self.cache.hits > hits else "full render"
-        outputs = compose_views(self.relighter, entry.stack, self.coeffs(), self.encode, self._primary_keys, self._relight_keys)
+        outputs = compose_views(
+            self.relighter, entry.stack, self.coeffs(), self.encode, self._primary_keys, self._relight_keys, entry.fluorescent
+        )
         outputs.update(entry.extras)
         if self.viewer is not None:  # what the viewer will show, computed here so that the timing includes it
             control = self.viewer.control_panel

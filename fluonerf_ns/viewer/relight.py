@@ -288,9 +288,11 @@ class Relighter:
         under_white = white @ reflector
         return under_light / under_white.clamp_min(1e-12)
 
-    def views(self, stack: Tensor, coeffs: Sequence[float], encode: "Encode") -> "LazyOutputs":
+    def views(self, stack: Tensor, coeffs: Sequence[float], encode: "Encode", fluorescent: Optional[Tensor] = None) -> "LazyOutputs":
         """The views from linear primary images [..., C, 3]; ``encode(linear, coeffs)`` is the
-        display encoding of an image under the light ``coeffs``.
+        display encoding of an image under the light ``coeffs``. ``fluorescent`` ([..., C, 3], from
+        structured heads) makes the fluorescence view the model's physical fluorescent term under the
+        light; without it the view is the heuristic |relit − WB(white)|.
 
         Each view is computed when first read: the viewer shows one or two outputs per frame.
         """
@@ -301,7 +303,10 @@ class Relighter:
         balanced = once(lambda: white() * self.white_balance_gains(coeffs_t, stack))
         views = LazyOutputs()
         views.set_lazy(VIEW_RGB, lambda: encode(relit(), coeffs_t))
-        views.set_lazy(VIEW_FLUORESCENCE, lambda: encode((relit() - balanced()).abs(), coeffs_t))
+        if fluorescent is not None:
+            views.set_lazy(VIEW_FLUORESCENCE, lambda: encode(compose(fluorescent.to(stack), coeffs_t), coeffs_t))
+        else:
+            views.set_lazy(VIEW_FLUORESCENCE, lambda: encode((relit() - balanced()).abs(), coeffs_t))
         views.set_lazy(VIEW_WHITE, lambda: encode(white(), white_t))
         views.set_lazy(VIEW_WHITE_BALANCED, lambda: encode(balanced(), coeffs_t))
         views.set_lazy(VIEW_RGB_LINEAR, lambda: relit().clamp(0.0, 1.0))
@@ -315,10 +320,12 @@ def compose_views(
     encode: "Encode",
     primary_keys: Sequence[str],
     relight_keys: Mapping[str, Tensor],
+    fluorescent: Optional[Tensor] = None,
 ) -> LazyOutputs:
     """All outputs the panel recomposes, in the order the viewer lists them: the views, each
-    primary alone, each relight light, ``rgb_linear`` (all computed when read)."""
-    views = relighter.views(stack, coeffs, encode)
+    primary alone, each relight light, ``rgb_linear`` (all computed when read); ``fluorescent``
+    as in ``Relighter.views``."""
+    views = relighter.views(stack, coeffs, encode, fluorescent)
     outputs = LazyOutputs()
     for key in (VIEW_RGB, VIEW_FLUORESCENCE, VIEW_WHITE, VIEW_WHITE_BALANCED):
         outputs.set_lazy(key, lambda key=key: views[key])
