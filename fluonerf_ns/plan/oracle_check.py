@@ -25,7 +25,7 @@ import numpy as np
 import scipy.stats
 import tyro
 
-from fluonerf_ns.eval.relighting_metrics import encode_8bit
+from fluonerf_ns.eval.relighting_metrics import _psnr, encode_8bit
 from fluonerf_ns.plan.objective import OBJECTIVES, SubsetEvaluator, aggregate
 from fluonerf_ns.plan.sources import read_materials
 from fluonerf_ns.spectra.srgb import linear_to_srgb
@@ -35,29 +35,20 @@ from fluonerf_ns.synth.generate import SynthSetup
 from fluonerf_ns.synth.rigs import CANDIDATE_LED_PEAKS_NM, select_led_peaks
 
 
-def _psnr(a: np.ndarray, b: np.ndarray) -> float:
-    mse = float(np.mean((a - b) ** 2))
-    return float("inf") if mse == 0 else -10.0 * np.log10(mse)
-
-
-def measured_psnr(
-    stacks, target_images, coeffs: np.ndarray, subset: Tuple[int, ...], exposure: float, quantised: bool = True
-) -> float:
-    """Mean over test frames of the sRGB PSNR of the composed oracle image (dB).
-
-    ``quantised``: on 8-bit sRGB, as ``fluonerf-oracle`` measures; else on unrounded sRGB values
-    (clipped to [0, 1]), which near 58 dB is not dominated by which pixels cross a rounding step.
-    """
-    values = []
+def measured_psnrs(
+    stacks, target_images, coeffs: np.ndarray, subset: Tuple[int, ...], exposure: float
+) -> Tuple[float, float]:
+    """Mean over test frames of the sRGB PSNR of the composed oracle image (dB): on 8-bit sRGB, as
+    ``fluonerf-oracle`` measures, and on unrounded sRGB values (clipped to [0, 1]), which near 58 dB
+    is not dominated by which pixels cross a rounding step. Each image is composed once for both."""
+    quantised, unrounded = [], []
     for stack, targets in zip(stacks, target_images):
         primaries = stack[list(subset)]
         for t, truth in enumerate(targets):
             composed = np.einsum("c,chwk->hwk", coeffs[t], primaries)
-            if quantised:
-                values.append(_psnr(encode_8bit(composed, exposure), encode_8bit(truth, exposure)))
-            else:
-                values.append(_psnr(linear_to_srgb(np.asarray(composed, np.float64) * exposure), linear_to_srgb(np.asarray(truth, np.float64) * exposure)))
-    return float(np.mean(values))
+            quantised.append(_psnr(encode_8bit(composed, exposure), encode_8bit(truth, exposure)))
+            unrounded.append(_psnr(linear_to_srgb(np.asarray(composed, np.float64) * exposure), linear_to_srgb(np.asarray(truth, np.float64) * exposure)))
+    return float(np.mean(quantised)), float(np.mean(unrounded))
 
 
 @dataclass
@@ -121,8 +112,7 @@ class PlanOracleCheck:
             evaluator = SubsetEvaluator(candidates, target_spectra, self.light_fit, transfers=transfers)
             subsets = list(itertools.combinations(range(len(peaks)), k))
             errors = [evaluator(s) for s in subsets]
-            measured = np.array([measured_psnr(stacks, target_images, e.coeffs, s, exposure) for e, s in zip(errors, subsets)])
-            unquantised = np.array([measured_psnr(stacks, target_images, e.coeffs, s, exposure, quantised=False) for e, s in zip(errors, subsets)])
+            measured, unquantised = np.array([measured_psnrs(stacks, target_images, e.coeffs, s, exposure) for e, s in zip(errors, subsets)]).T
             best_measured, best_unquantised = int(np.argmax(measured)), int(np.argmax(unquantised))
             near = int(np.sum(measured >= measured[best_measured] - 0.5))
             row = {"subsets": len(subsets), "best_measured": {"leds": [peaks[i] for i in subsets[best_measured]], "psnr": float(measured[best_measured])},
