@@ -13,7 +13,7 @@ from nerfstudio.fields.base_field import get_normalized_directions
 from nerfstudio.fields.nerfacto_field import NerfactoField
 
 from fluonerf_ns.fields.primary_heads import PrimaryHeads
-from fluonerf_ns.fields.structured_heads import FLUORESCENCE_AMOUNTS, FLUORESCENT_RGB, PrimaryResponses, StructuredRadianceHeads
+from fluonerf_ns.fields.structured_heads import PrimaryResponses, StructuredRadianceHeads
 
 PRIMARY_RGB = "primary_rgb"
 """Field output: per-primary linear radiance [R, S, C, 3]."""
@@ -106,11 +106,7 @@ class FluoNeRFField(NerfactoField):
         geo = density_embedding.view(*directions.shape[:-1], -1)
         if self.structured_heads is not None:
             # every primary's response comes from the same few numbers per point: nothing to skip
-            heads = self.structured_heads(geo, encoded)
-            outputs = {PRIMARY_RGB: heads["radiance"]}
-            for key in (FLUORESCENT_RGB, FLUORESCENCE_AMOUNTS):
-                if key in heads:
-                    outputs[key] = heads[key]
-            return outputs
+            heads = self.structured_heads(geo, encoded)  # radiance, and with dyes their outputs
+            return {PRIMARY_RGB: heads.pop("radiance"), **heads}
         features = torch.cat([encoded, geo], dim=-1)
         return {PRIMARY_RGB: self.primary_heads(features, active_primaries(ray_samples))}

@@ -11,6 +11,12 @@ from fluonerf_ns.lights.errors import FluoNeRFDataError
 PRIMARY_STACK = "primary_linear"
 #: the fluorescent part of each primary image [..., C*3] (structured heads with dyes), beside PRIMARY_STACK
 FLUORESCENT_STACK = "fluorescent_primary_linear"
+#: model outputs of structured heads with dyes: the learned fluorescent term under the ray's light
+#: (displayed, and linear) and the rendered dye amounts [..., J]; the viewer's fluorescence view has
+#: the displayed one's name, so the panel shows the physical term in its place
+FLUORESCENCE = "fluorescence"
+FLUORESCENCE_LINEAR = "fluorescence_linear"
+DYE_AMOUNTS = "dye_amounts"
 
 
 def safe_name(name: str) -> str:

@@ -144,6 +144,11 @@ def reflectance_from_spec(spec: str) -> np.ndarray:
     raise ValueError(f"unknown reflectance spec {spec!r}: use {REFLECTANCE_SPECS}")
 
 
+def reflective_from_spec(spec: str) -> BispectralMaterial:
+    """A reflective material named by its spec (``reflectance_from_spec``)."""
+    return reflective_material(spec, reflectance_from_spec(spec))
+
+
 def colour_checker_materials(checker: str = DEFAULT_COLOUR_CHECKER) -> list:
     """Every patch of a colour checker as a reflective material (``checker:<patch>``)."""
     return [checker_material(patch, checker=checker) for patch in colour_checker_names(checker)]

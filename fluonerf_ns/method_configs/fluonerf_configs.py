@@ -122,7 +122,6 @@ fluonerf_vanilla_config = _trainer(
 )
 
 
-
 def _heads(base: TrainerConfig, method_name: str, **model_options) -> TrainerConfig:
     """A copy of a fluonerf config with other head options (everything else the same, for comparisons)."""
     config = copy.deepcopy(base)

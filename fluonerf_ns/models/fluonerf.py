@@ -22,7 +22,7 @@ from fluonerf_ns.fields.fluonerf_field import DENSITY, PRIMARY_RGB, FluoNeRFFiel
 from fluonerf_ns.fields.structured_heads import FLUORESCENCE_AMOUNTS, FLUORESCENT_RGB, PrimaryResponses
 from fluonerf_ns.lights.compose import compose
 from fluonerf_ns.lights.errors import FluoNeRFDataError
-from fluonerf_ns.lights.names import FLUORESCENT_STACK
+from fluonerf_ns.lights.names import DYE_AMOUNTS, FLUORESCENCE, FLUORESCENCE_LINEAR, FLUORESCENT_STACK
 from fluonerf_ns.models.lighting import LightingMixin, LightingModelConfig, active_rays_for, refuse_unused_options
 from fluonerf_ns.models.superposition import render_primaries
 
@@ -160,7 +160,7 @@ class FluoNeRFModel(LightingMixin, NerfactoModel):
         """The learned fluorescent part of the image under the rays' light (linear and displayed)."""
         primaries = fluorescent_primaries / self.coeff_scale.to(fluorescent_primaries)[:, None]
         linear = compose(primaries, coeffs)
-        outputs = {"fluorescence_linear": linear, "fluorescence": self.encode_for_display(linear, coeffs)}
+        outputs = {FLUORESCENCE_LINEAR: linear, FLUORESCENCE: self.encode_for_display(linear, coeffs)}
         if self._return_primary_stack:  # the viewer's panel recomposes the physical fluorescence view from it
             outputs[FLUORESCENT_STACK] = primaries.reshape(primaries.shape[0], -1)
         return outputs
@@ -179,7 +179,7 @@ class FluoNeRFModel(LightingMixin, NerfactoModel):
         primary_images = render_primaries(field_outputs[PRIMARY_RGB], weights, self.config.background_color)
         outputs = self.lighting_outputs(primary_images, coeffs)
         if FLUORESCENCE_AMOUNTS in field_outputs:
-            outputs["dye_amounts"] = torch.sum(weights * field_outputs[FLUORESCENCE_AMOUNTS], dim=-2)
+            outputs[DYE_AMOUNTS] = torch.sum(weights * field_outputs[FLUORESCENCE_AMOUNTS], dim=-2)
             if not self.training:
                 fluorescent = render_primaries(field_outputs[FLUORESCENT_RGB], weights, self.config.background_color)
                 outputs.update(self.fluorescence_outputs(fluorescent, coeffs))
@@ -209,7 +209,7 @@ class FluoNeRFModel(LightingMixin, NerfactoModel):
             )
             assert metrics_dict is not None and "distortion" in metrics_dict
             loss_dict["distortion_loss"] = self.config.distortion_loss_mult * metrics_dict["distortion"]
-            if "dye_amounts" in outputs and self.config.fluorescence_sparsity_mult > 0:
-                loss_dict["fluorescence_sparsity"] = self.config.fluorescence_sparsity_mult * outputs["dye_amounts"].sum(-1).mean()
+            if DYE_AMOUNTS in outputs and self.config.fluorescence_sparsity_mult > 0:
+                loss_dict["fluorescence_sparsity"] = self.config.fluorescence_sparsity_mult * outputs[DYE_AMOUNTS].sum(-1).mean()
             self.camera_optimizer.get_loss_dict(loss_dict)
         return loss_dict

@@ -24,7 +24,7 @@ import colour
 import numpy as np
 
 from fluonerf_ns.materials.bispectral import BispectralMaterial, dye_from_csv, material_from_bfc, reflective_material
-from fluonerf_ns.materials.reflectance import REFLECTANCE_SPECS, colour_checker_materials, reflectance_from_spec
+from fluonerf_ns.materials.reflectance import REFLECTANCE_SPECS, colour_checker_materials, reflective_from_spec
 from fluonerf_ns.spectra.camera import camera_sensitivities
 from fluonerf_ns.spectra.grid import WAVELENGTH_STEP_NM, WAVELENGTHS_NM
 from fluonerf_ns.spectra.lights import (
@@ -242,7 +242,7 @@ def read_materials(
             continue
         if kind in ("munsell", "checker", "grey") and not Path(spec).exists():
             try:
-                materials.append(reflective_material(spec, reflectance_from_spec(spec)))
+                materials.append(reflective_from_spec(spec))
             except ValueError as error:
                 raise PlanInputError(f"materials {spec!r}: {error}") from None
             continue

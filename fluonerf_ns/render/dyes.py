@@ -19,6 +19,7 @@ import numpy as np
 import torch
 import tyro
 
+from fluonerf_ns.lights.names import DYE_AMOUNTS
 from fluonerf_ns.spectra.grid import WAVELENGTHS_NM
 
 
@@ -54,7 +55,7 @@ def learned_dyes(model, cameras=None) -> LearnedDyes:
         amounts = np.zeros(heads.num_dyes)
         for index in range(0 if cameras is None else len(cameras)):
             outputs = model.get_outputs_for_camera(cameras[index : index + 1])
-            amounts += outputs["dye_amounts"].reshape(-1, heads.num_dyes).double().sum(0).cpu().numpy()
+            amounts += outputs[DYE_AMOUNTS].reshape(-1, heads.num_dyes).double().sum(0).cpu().numpy()
     # a dye's contribution is its amount times its absorbed and emitted light; report the amounts' share
     share = amounts / amounts.sum() if amounts.sum() > 0 else np.full(heads.num_dyes, 1.0 / heads.num_dyes)
     peak = lambda s: s / np.maximum(s.max(axis=1, keepdims=True), 1e-12)  # noqa: E731

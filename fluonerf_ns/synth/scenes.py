@@ -36,9 +36,8 @@ from fluonerf_ns.materials.bispectral import (
     dye_from_csv,
     gaussian_fluorophore,
     material_from_bfc,
-    reflective_material,
 )
-from fluonerf_ns.materials.reflectance import reflectance_from_spec
+from fluonerf_ns.materials.reflectance import reflectance_from_spec, reflective_from_spec
 from fluonerf_ns.synth import textures
 
 SCENE_NAMES = ("pumpkin", "cube-and-ball", "woodwork", "brighteners")
@@ -128,7 +127,7 @@ class MaterialLibrary:
 
     def reflective(self, spec: str) -> int:
         """Id of a reflective material (see ``reflectance`` for specs)."""
-        return self._add(f"reflective:{spec}", lambda: reflective_material(spec, self.reflectance(spec)))
+        return self._add(f"reflective:{spec}", lambda: reflective_from_spec(spec))
 
     def _pick_file(self, preferred: Sequence[str]) -> Path:
         by_stem = {p.stem.lower(): p for p in self._files}

@@ -36,7 +36,7 @@ from nerfstudio.viewer.viewer_elements import ViewerControl
 from fluonerf_ns.dataparsers.fluonerf_dataparser import COEFFS_KEY
 from fluonerf_ns.lights.compose import unpack_primary_stack
 from fluonerf_ns.lights.context import LightContext
-from fluonerf_ns.lights.names import FLUORESCENT_STACK, PRIMARY_STACK, output_name
+from fluonerf_ns.lights.names import FLUORESCENCE_LINEAR, FLUORESCENT_STACK, PRIMARY_STACK, output_name
 from fluonerf_ns.spectra.display_transform import DisplayTransform, DisplayTransformConfig
 from fluonerf_ns.spectra.grid import WAVELENGTHS_NM
 from fluonerf_ns.viewer.cache import CachedView, PrimaryImageCache, camera_key, weights_version
@@ -196,7 +196,7 @@ class RelightingPanel(ViewerControl):
         }
         # outputs that depend on the light are recomposed, never cached as extras
         self._composed_keys = {
-            VIEW_RGB, VIEW_RGB_LINEAR, PRIMARY_STACK, FLUORESCENT_STACK, VIEW_FLUORESCENCE, "fluorescence_linear",
+            VIEW_RGB, VIEW_RGB_LINEAR, PRIMARY_STACK, FLUORESCENT_STACK, VIEW_FLUORESCENCE, FLUORESCENCE_LINEAR,
             *self._primary_keys, *self._relight_keys,
         }
         self.choice = LightChoice(manual_weights=tuple(self.relighter.white))

@@ -10,12 +10,14 @@ from typing import Callable, Dict, List
 
 from torch import Tensor
 
+from fluonerf_ns.lights.names import FLUORESCENCE
+
 Encode = Callable[[Tensor, Tensor], Tensor]
 """Display encoding of a linear camera-RGB image under a light: (image [..., 3], coefficients [C]) -> encoded."""
 
 #: outputs that the panel recomposes from the primary images (everything else is cached)
 VIEW_RGB = "rgb"
-VIEW_FLUORESCENCE = "fluorescence"
+VIEW_FLUORESCENCE = FLUORESCENCE
 VIEW_WHITE = "white_light"
 VIEW_WHITE_BALANCED = "white_balanced"
 VIEW_RGB_LINEAR = "rgb_linear"
