@@ -63,6 +63,31 @@ def test_every_scene_builds_and_only_woodwork_is_reflective():
         assert len(scene.objects) >= 4, name
 
 
+def _short_wavelength_white_balance_ceiling(tmp_path, scene):
+    """The bench's display data set of ``scene`` (its test views; few training views): the white-balance
+    ceiling averaged over the short-wavelength lights, and the fluorescent share of the test views."""
+    from fluonerf_ns.bench.evaluation import white_balance_oracle
+    from fluonerf_ns.bench.findings import DISPLAY_SHORT
+    from fluonerf_ns.bench.presets import PAINTS_EXTRA_TEST_LIGHTS
+
+    out = generate(SynthConfig(scene=scene, rig="display", output_dir=tmp_path / scene, resolution=32, num_train_views=2, num_test_views=2,
+                               extra_test_lights=PAINTS_EXTRA_TEST_LIGHTS, baselines=True, progress=False, contact_sheet=False))
+    summary = white_balance_oracle(out)["summary"]
+    masks = sorted((out / "ground_truth" / "views").glob("*_fluorescent_mask.png"))
+    share = float(np.mean([(cv2.imread(str(m), cv2.IMREAD_GRAYSCALE) > 127).mean() for m in masks]))
+    return float(np.mean([summary[light]["psnr"] for light in DISPLAY_SHORT])), share
+
+
+def test_in_the_paints_scene_fluorescence_dominates(tmp_path):
+    """The bench's paints scene is where white balance fails: over half of every test view fluoresces, and
+    the exact white image white-balanced to the short-wavelength lights stays below 32 dB (measured 30.1;
+    pumpkin, where the fluorescent objects are small, 38.5)."""
+    paints, paints_share = _short_wavelength_white_balance_ceiling(tmp_path, "paints")
+    pumpkin, pumpkin_share = _short_wavelength_white_balance_ceiling(tmp_path, "pumpkin")
+    assert paints < 31.0 and paints_share > 0.55, (paints, paints_share)
+    assert pumpkin > 36.0 and pumpkin_share < 0.2, (pumpkin, pumpkin_share)
+
+
 # --------------------------------------------------------------------------------------------
 # white balance cannot reproduce fluorescence
 

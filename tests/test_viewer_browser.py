@@ -403,7 +403,7 @@ def test_led_slider_relights_the_view_in_the_browser(tmp_path):
     assert not rendered_before & set(panel.full_render_cameras[full_renders:]), panel.frames
     assert panel.frames["full render"] - full_renders <= 2, panel.frames  # at most one camera event (low + full res)
     assert "recomposed" in status, status
-    (blue, blue_weights), (red, red_weights) = results["blue"], results["red"]
+    blue_weights, red_weights = results["blue"][1], results["red"][1]
     assert not np.allclose(blue_weights, red_weights, atol=1e-3), "the LED peak did not change the weights"
     # the relit view is the primaries recomposed with the weights the page shows
     for name in results:

@@ -40,6 +40,8 @@ import numpy as np
 import torch
 import tyro
 
+from fluonerf_ns.synth.scenes import SceneName
+
 RIGS = {"display": 3, "lightstage": 12}
 """The two rigs compared and their number of primaries."""
 
@@ -176,7 +178,7 @@ class CostsCommand:
 
     output_dir: Path = Path("outputs/costs")
     """Where the generated scenes, the runs' configs and costs.json go."""
-    scene: Literal["pumpkin", "cube-and-ball", "woodwork", "brighteners"] = "pumpkin"
+    scene: SceneName = "pumpkin"
     """The scene, generated under both rigs."""
     resolution: int = 64
     """Image side of the generated scenes (pixels)."""

@@ -25,6 +25,8 @@ import numpy as np
 import tyro
 from rich.console import Console
 
+from fluonerf_ns.synth.scenes import SceneName
+
 CONSOLE = Console()
 
 
@@ -100,7 +102,7 @@ class Demo:
 
     output_dir: Path = Path("outputs/demo")
     """Everything goes here."""
-    scene: Literal["pumpkin", "cube-and-ball", "woodwork", "brighteners"] = "pumpkin"
+    scene: SceneName = "pumpkin"
     """Built-in synthetic scene."""
     rig: Literal["display", "lightstage"] = "display"
     """Capture rig: colour display (C, M, Y) or 12-LED light stage."""

@@ -8,13 +8,14 @@ from typing import Literal, Optional, Tuple
 
 from fluonerf_ns.spectra.camera import DEFAULT_CAMERA
 from fluonerf_ns.spectra.lights import DEFAULT_DISPLAY
+from fluonerf_ns.synth.scenes import SceneName
 
 
 @dataclass
 class SynthConfig:
     """Render a synthetic fluorescent scene, exactly, into a fluonerf data set."""
 
-    scene: Literal["pumpkin", "cube-and-ball", "woodwork", "brighteners"] = "cube-and-ball"
+    scene: SceneName = "cube-and-ball"
     """Named scene (woodwork is purely reflective)."""
     rig: Literal["display", "lightstage"] = "display"
     """Capture rig: a colour display (primaries C, M, Y) or an LED light stage (12 narrow-band LEDs)."""

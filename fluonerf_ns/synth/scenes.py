@@ -19,14 +19,18 @@ Scenes (echoing the FluoNeRF paper's):
   fluorescent-pink ball with reflective blue spots, a reflective yellow cylinder;
 - ``woodwork``: purely reflective wooden blocks, plank, dowel and a painted, worn box;
 - ``brighteners``: paper sheets with and without optical brightener, printed lines, a
-  fluorescent highlighter stroke and a brightened box with blue speckles.
+  fluorescent highlighter stroke and a brightened box with blue speckles;
+- ``paints``: where fluorescence dominates the image, as in the paper's painted captures: a
+  fluorescent-yellow poster board with orange lettering filling the back, a fluorescent-green
+  cutting mat on the floor, a pumpkin and a cube in fluorescent paints, beside a reflective
+  white cylinder and a reflective blue ball (the only reflective references in the middle).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Dict, List, Optional, Sequence, Tuple
+from typing import Callable, Dict, List, Literal, Optional, Sequence, Tuple
 
 import numpy as np
 import trimesh
@@ -40,7 +44,9 @@ from fluonerf_ns.materials.bispectral import (
 from fluonerf_ns.materials.reflectance import reflectance_from_spec, reflective_from_spec
 from fluonerf_ns.synth import textures
 
-SCENE_NAMES = ("pumpkin", "cube-and-ball", "woodwork", "brighteners")
+SceneName = Literal["pumpkin", "cube-and-ball", "woodwork", "brighteners", "paints"]
+"""The named scenes, as a type for CLI fields."""
+SCENE_NAMES: Tuple[str, ...] = SceneName.__args__  # type: ignore[attr-defined]
 
 MaskFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 """(object-space points [n, 3], object-space normals [n, 3]) -> blend weights [n] in [0, 1]."""
@@ -59,6 +65,9 @@ FLUORESCENT_SLOTS: Dict[str, dict] = {
     "yellow": dict(ex=(440.0, 80.0), em=(545.0, 40.0), q=0.7, absorption=0.85, substrate="munsell:5Y 8.5/8"),
     "brightener": dict(ex=(355.0, 45.0), em=(440.0, 50.0), q=0.8, absorption=0.9, substrate="grey:0.88"),
 }
+# daylight-fluorescent paints: the same dyes as pigments that absorb nearly all of their band and
+# re-emit most of it (the brightest everyday fluorescence)
+FLUORESCENT_SLOTS.update({f"paint-{slot}": dict(FLUORESCENT_SLOTS[slot], q=0.9, absorption=0.95) for slot in ("orange", "pink", "green", "yellow")})
 #: preferred BFC files (stems) per slot; slots without one present take the files in turn
 BFC_FOR_SLOT: Dict[str, Tuple[str, ...]] = {
     "orange": ("HERPICER",),
@@ -67,6 +76,7 @@ BFC_FOR_SLOT: Dict[str, Tuple[str, ...]] = {
     "yellow": ("IXCRLALE", "TEXTYELL"),
     "brightener": ("CIBA12", "CIPLAW10"),
 }
+BFC_FOR_SLOT.update({f"paint-{slot}": BFC_FOR_SLOT[slot] for slot in ("orange", "pink", "green", "yellow")})
 #: preferred fluorophore CSVs (stems) per slot
 DYE_FOR_SLOT: Dict[str, Tuple[str, ...]] = {
     "orange": ("DCM_EtOH",),
@@ -75,6 +85,7 @@ DYE_FOR_SLOT: Dict[str, Tuple[str, ...]] = {
     "yellow": ("Coumarin6_EtOH",),
     "brightener": ("Coumarin1_EtOH",),
 }
+DYE_FOR_SLOT.update({f"paint-{slot}": DYE_FOR_SLOT[slot] for slot in ("orange", "pink", "green", "yellow")})
 
 
 def _find_files(directory: Path, patterns: Sequence[str], what: str) -> List[Path]:
@@ -484,11 +495,50 @@ def brighteners_scene(lib: MaterialLibrary, backdrop: str, seed: int) -> Scene:
     return Scene("brighteners", objects, lib.palette, np.array([0.0, 0.05, 0.1]), "papers with and without optical brightener, highlighter, brightened box")
 
 
+def paints_scene(lib: MaterialLibrary, backdrop: str, seed: int) -> Scene:
+    objects = _floor_and_backdrop(lib, backdrop, seed)
+    yellow, orange, green, pink = (lib.fluorescent(f"paint-{slot}") for slot in ("yellow", "orange", "green", "pink"))
+    black = lib.reflective("checker:black 2")
+    grid = lib.reflective("checker:neutral 5")
+    if backdrop == "wall":
+        # the poster stands just in front of the wall and fills most of every display-rig view
+        poster = trimesh.creation.box(extents=(2.6, 0.02, 1.5))
+        objects.append(
+            _object(
+                "poster",
+                poster,
+                _transform((0.0, 1.26, 0.8)),
+                yellow,
+                [
+                    (orange, lambda p, n: textures.stripes(p, [1.0, 0.0, 0.35], 0.16, duty=0.35, softness=0.1, wobble=0.4, seed=_seeded(seed, 30))),
+                    (black, lambda p, n: textures.spots(p, 0.03, _seeded(seed, 31), coverage=0.08, softness=0.05)),
+                ],
+            )
+        )
+    mat = trimesh.creation.box(extents=(1.9, 1.3, 0.006))
+    objects.append(_object("cutting mat", mat, _transform((0.0, 0.0, 0.003)), green, [(grid, lambda p, n: textures.tiles(p[:, :2], 0.1, grout=0.006, softness=0.002))]))
+    groove = lib.reflective("munsell:5YR 4/8")
+    body = _ribbed_sphere(0.28, 0.21, ribs=10, depth=0.06)
+    objects.append(_object("painted pumpkin", body, _transform((-0.3, 0.1, 0.21), rotation_z_deg=-12.0), orange, [(groove, _rib_groove(10))], smooth=True))
+    cube = trimesh.creation.box(extents=(0.26, 0.26, 0.26))
+    objects.append(
+        _object("painted cube", cube, _transform((0.3, 0.25, 0.136), rotation_z_deg=35.0), pink, [(yellow, lambda p, n: textures.checker(p + 0.0325, 0.065, softness=0.08))])
+    )
+    white = lib.reflective("checker:white 9.5")
+    cylinder = trimesh.creation.cylinder(radius=0.07, height=0.26, sections=48)
+    objects.append(_object("white cylinder", cylinder, _transform((0.08, -0.25, 0.136)), white))
+    blue = lib.reflective("munsell:5PB 4/10")
+    ball = trimesh.creation.icosphere(subdivisions=3, radius=0.09)
+    objects.append(_object("blue ball", ball, _transform((0.45, -0.2, 0.096)), blue, smooth=True))
+    return Scene("paints", objects, lib.palette, np.array([0.0, 0.1, 0.2]), "fluorescent poster, mat and painted objects; reflective white cylinder and blue ball")
+
+
 _BUILDERS = {
     "pumpkin": pumpkin_scene,
     "cube-and-ball": cube_and_ball_scene,
     "woodwork": woodwork_scene,
     "brighteners": brighteners_scene,
+    "paints": paints_scene,
 }
 
 
