@@ -81,10 +81,20 @@ def test_reflectance_only_heads_and_the_basis():
         PrimaryResponses.from_spectra(dark, camera_sensitivities(), np.ones(3))
 
 
-def test_structured_model_composes_exactly_and_trains(tmp_path):
-    """Superposition stays exact (rgb = Σ a_c · primary_c for any a), and a few steps stay finite."""
-    pipe = make_pipeline(write_tiny_dataset(tmp_path / "scene"), head_type="structured")
-    assert pipe.model.field.structured_heads is not None and not hasattr(pipe.model.field, "primary_heads")
+@pytest.mark.parametrize("backbone", ["nerfacto", "vanilla"])
+def test_structured_model_composes_exactly_and_trains(tmp_path, backbone):
+    """On both backbones superposition stays exact (rgb = Σ a_c · primary_c for any a), and a few steps stay finite."""
+    from fluonerf_ns.method_configs.fluonerf_configs import fluonerf_vanilla_config
+
+    if backbone == "nerfacto":
+        pipe = make_pipeline(write_tiny_dataset(tmp_path / "scene"), head_type="structured")
+        fields = [pipe.model.field]
+    else:
+        pipe = make_pipeline(write_tiny_dataset(tmp_path / "scene"), fluonerf_vanilla_config, head_type="structured",
+                             num_coarse_samples=8, num_importance_samples=8)
+        fields = [pipe.model.field_coarse, pipe.model.field_fine]
+    for field in fields:
+        assert field.structured_heads is not None and not hasattr(field, "primary_heads")
     optimizer = torch.optim.Adam(pipe.model.parameters(), lr=1e-2)
     pipe.train()
     for step in range(5):

@@ -1,4 +1,5 @@
-"""The paper's network: an 8×256 ReLU MLP on positional encodings, one density, C RGB output layers."""
+"""The paper's network: an 8×256 ReLU MLP on positional encodings, one density, C RGB output layers
+(or, given the primaries' responses, the structured heads of ``structured_heads.py``)."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ from nerfstudio.fields.base_field import Field
 
 from fluonerf_ns.fields.fluonerf_field import PRIMARY_RGB, active_primaries
 from fluonerf_ns.fields.primary_heads import PrimaryHeads
+from fluonerf_ns.fields.structured_heads import PrimaryResponses, StructuredRadianceHeads
 
 
 class FluoNeRFVanillaField(Field):
@@ -24,6 +26,8 @@ class FluoNeRFVanillaField(Field):
         base_mlp_num_layers / base_mlp_layer_width / skip_connections: the trunk (8 × 256, skip at 4).
         head_mlp_layer_width: width of each primary's view-dependent output branch.
         position_frequencies / direction_frequencies: positional encoding octaves (10 and 4 in NeRF).
+        responses: the primaries and camera: structured heads instead of free ones (``StructuredRadianceHeads``).
+        reflectance_basis_size / reflectance_basis / num_dyes: the structured heads' options.
     """
 
     def __init__(
@@ -35,6 +39,10 @@ class FluoNeRFVanillaField(Field):
         head_mlp_layer_width: int = 128,
         position_frequencies: int = 10,
         direction_frequencies: int = 4,
+        responses: Optional[PrimaryResponses] = None,
+        reflectance_basis_size: int = 3,
+        reflectance_basis: str = "polynomial",
+        num_dyes: int = 4,
     ) -> None:
         super().__init__()
         self.position_encoding = NeRFEncoding(
@@ -54,12 +62,27 @@ class FluoNeRFVanillaField(Field):
         )
         self.density_layer = nn.Linear(base_mlp_layer_width, 1)
         self.feature_layer = nn.Linear(base_mlp_layer_width, base_mlp_layer_width)
-        self.primary_heads = PrimaryHeads(
-            num_primaries,
-            in_dim=base_mlp_layer_width + self.direction_encoding.get_out_dim(),
-            num_layers=2,
-            layer_width=head_mlp_layer_width,
-        )
+        self.structured_heads: Optional[StructuredRadianceHeads] = None
+        if responses is not None:
+            if responses.camera_light.shape[0] != num_primaries:
+                raise ValueError(f"responses are for {responses.camera_light.shape[0]} primaries, the field has {num_primaries}")
+            self.structured_heads = StructuredRadianceHeads(
+                responses,
+                geo_dim=base_mlp_layer_width,
+                direction_dim=self.direction_encoding.get_out_dim(),
+                num_layers=2,
+                layer_width=head_mlp_layer_width,
+                basis_size=reflectance_basis_size,
+                basis_kind=reflectance_basis,
+                num_dyes=num_dyes,
+            )
+        else:
+            self.primary_heads = PrimaryHeads(
+                num_primaries,
+                in_dim=base_mlp_layer_width + self.direction_encoding.get_out_dim(),
+                num_layers=2,
+                layer_width=head_mlp_layer_width,
+            )
 
     def get_density(self, ray_samples: RaySamples) -> Tuple[Tensor, Tensor]:
         encoded = self.position_encoding(ray_samples.frustums.get_positions())
@@ -70,8 +93,12 @@ class FluoNeRFVanillaField(Field):
     def get_outputs(  # type: ignore[override]
         self, ray_samples: RaySamples, density_embedding: Optional[Tensor] = None
     ) -> Dict[str, Tensor]:
-        """Per-primary radiance [R, S, C, 3] of the trunk's features (nerfstudio's ``Field.forward`` adds the density)."""
+        """Per-primary radiance [R, S, C, 3] of the trunk's features (nerfstudio's ``Field.forward`` adds the density;
+        structured heads: also the fluorescent part and the dye amounts)."""
         assert density_embedding is not None
         directions = self.direction_encoding(ray_samples.frustums.directions)
+        if self.structured_heads is not None:
+            heads = self.structured_heads(density_embedding, directions)
+            return {PRIMARY_RGB: heads.pop("radiance"), **heads}
         head_input = torch.cat([density_embedding, directions], dim=-1)
         return {PRIMARY_RGB: self.primary_heads(head_input, active_primaries(ray_samples))}

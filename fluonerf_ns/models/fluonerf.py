@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Dict, Literal, Optional, Type
+from typing import Dict, Type
 
 import numpy as np
 import torch
@@ -19,11 +19,8 @@ from nerfstudio.models.base_model import Model
 from nerfstudio.models.nerfacto import NerfactoModel, NerfactoModelConfig
 
 from fluonerf_ns.fields.fluonerf_field import DENSITY, PRIMARY_RGB, FluoNeRFField, with_active_primaries
-from fluonerf_ns.fields.structured_heads import FLUORESCENCE_AMOUNTS, FLUORESCENT_RGB, PrimaryResponses
-from fluonerf_ns.lights.compose import compose
-from fluonerf_ns.lights.errors import FluoNeRFDataError
-from fluonerf_ns.lights.names import DYE_AMOUNTS, FLUORESCENCE, FLUORESCENCE_LINEAR, FLUORESCENT_STACK
 from fluonerf_ns.models.lighting import LightingMixin, LightingModelConfig, active_rays_for, refuse_unused_options
+from fluonerf_ns.models.radiance_heads import RadianceHeadsConfig, RadianceHeadsMixin
 from fluonerf_ns.models.superposition import render_primaries
 
 #: nerfacto options FluoNeRF's field and renderer do not use, and why
@@ -39,7 +36,7 @@ UNUSED_NERFACTO_OPTIONS = {
 
 
 @dataclass
-class FluoNeRFModelConfig(LightingModelConfig, NerfactoModelConfig):
+class FluoNeRFModelConfig(RadianceHeadsConfig, LightingModelConfig, NerfactoModelConfig):
     """nerfacto's options, plus the superposition of C primary lights (nerfacto options FluoNeRF does
     not use are refused: ``UNUSED_NERFACTO_OPTIONS``)."""
 
@@ -52,19 +49,9 @@ class FluoNeRFModelConfig(LightingModelConfig, NerfactoModelConfig):
     """Off: a per-image appearance code could absorb each frame's light and break superposition."""
     implementation: str = "torch"  # type: ignore[assignment]
     """'torch' runs everywhere; 'tcnn' when tiny-cuda-nn is installed."""
-    head_type: Literal["free", "structured"] = "free"
-    """'free': one RGB head per primary (the paper's form; each learns from the frames under its primary). 'structured': one spectral reflectance per point seen through the data set's primary spectra and camera, a specular term and sparse fluorescence from a few scene-wide dyes (every frame teaches every primary; needs primary_spectra)."""
-    reflectance_basis_size: int = 3
-    """Structured heads: smooth basis functions of each point's spectral reflectance, sigmoid(Σ β_b φ_b) (3 polynomials: Jakob & Hanika's sigmoid-quadratic spectra)."""
-    reflectance_basis: Literal["polynomial", "gaussian"] = "polynomial"
-    """Structured heads: Legendre polynomials over 360-760 nm, or a constant plus Gaussian bumps."""
-    num_dyes: int = 4
-    """Structured heads: scene-wide fluorescent dyes with learned absorption and emission spectra (0: reflectance only, the wavelength-preserving model of NeRD-like relighting)."""
-    fluorescence_sparsity_mult: float = 1e-3
-    """Structured heads: weight of the L1 penalty on the rendered dye amounts (fluorescence lives in few places)."""
 
 
-class FluoNeRFModel(LightingMixin, NerfactoModel):
+class FluoNeRFModel(RadianceHeadsMixin, LightingMixin, NerfactoModel):
     """FluoNeRF on nerfacto's backbone. Reuses nerfacto's parameter groups and proposal callbacks."""
 
     config: FluoNeRFModelConfig
@@ -140,31 +127,6 @@ class FluoNeRFModel(LightingMixin, NerfactoModel):
         self.renderer_expected_depth = DepthRenderer(method="expected")
         self.step = 0
 
-    def primary_responses(self) -> Optional[PrimaryResponses]:
-        """The primaries and camera for structured heads (None for free heads)."""
-        if self.config.head_type == "free":
-            return None
-        if self.primary_spectra is None:
-            raise FluoNeRFDataError(
-                "--pipeline.model.head-type structured renders each point's reflectance through the primaries' spectra: "
-                "the data set gives no 'primary_spectra' (add them, or keep head-type free)"
-            )
-        from fluonerf_ns.spectra.camera import DEFAULT_CAMERA, camera_sensitivities
-
-        camera = self.light_context.camera or DEFAULT_CAMERA
-        return PrimaryResponses.from_spectra(
-            np.asarray(self.primary_spectra, np.float64), camera_sensitivities(camera), self.coeff_scale.cpu().numpy()
-        )
-
-    def fluorescence_outputs(self, fluorescent_primaries: torch.Tensor, coeffs: torch.Tensor) -> Dict[str, torch.Tensor]:
-        """The learned fluorescent part of the image under the rays' light (linear and displayed)."""
-        primaries = fluorescent_primaries / self.coeff_scale.to(fluorescent_primaries)[:, None]
-        linear = compose(primaries, coeffs)
-        outputs = {FLUORESCENCE_LINEAR: linear, FLUORESCENCE: self.encode_for_display(linear, coeffs)}
-        if self._return_primary_stack:  # the viewer's panel recomposes the physical fluorescence view from it
-            outputs[FLUORESCENT_STACK] = primaries.reshape(primaries.shape[0], -1)
-        return outputs
-
     def get_outputs(self, ray_bundle: RayBundle) -> Dict[str, torch.Tensor]:
         if self.training:
             self.camera_optimizer.apply_to_raybundle(ray_bundle)
@@ -178,11 +140,7 @@ class FluoNeRFModel(LightingMixin, NerfactoModel):
 
         primary_images = render_primaries(field_outputs[PRIMARY_RGB], weights, self.config.background_color)
         outputs = self.lighting_outputs(primary_images, coeffs)
-        if FLUORESCENCE_AMOUNTS in field_outputs:
-            outputs[DYE_AMOUNTS] = torch.sum(weights * field_outputs[FLUORESCENCE_AMOUNTS], dim=-2)
-            if not self.training:
-                fluorescent = render_primaries(field_outputs[FLUORESCENT_RGB], weights, self.config.background_color)
-                outputs.update(self.fluorescence_outputs(fluorescent, coeffs))
+        outputs.update(self.dye_outputs(field_outputs, weights, coeffs, self.config.background_color))
         with torch.no_grad():
             outputs["depth"] = self.renderer_depth(weights=weights, ray_samples=ray_samples)
         outputs["expected_depth"] = self.renderer_expected_depth(weights=weights, ray_samples=ray_samples)
@@ -209,7 +167,6 @@ class FluoNeRFModel(LightingMixin, NerfactoModel):
             )
             assert metrics_dict is not None and "distortion" in metrics_dict
             loss_dict["distortion_loss"] = self.config.distortion_loss_mult * metrics_dict["distortion"]
-            if DYE_AMOUNTS in outputs and self.config.fluorescence_sparsity_mult > 0:
-                loss_dict["fluorescence_sparsity"] = self.config.fluorescence_sparsity_mult * outputs[DYE_AMOUNTS].sum(-1).mean()
+            self.add_fluorescence_sparsity(outputs, loss_dict)
             self.camera_optimizer.get_loss_dict(loss_dict)
         return loss_dict

@@ -16,13 +16,15 @@ from nerfstudio.models.base_model import Model, ModelConfig
 
 from fluonerf_ns.fields.fluonerf_field import DENSITY, PRIMARY_RGB, with_active_primaries
 from fluonerf_ns.fields.fluonerf_vanilla_field import FluoNeRFVanillaField
+from fluonerf_ns.lights.names import DYE_AMOUNTS
 from fluonerf_ns.models.lighting import LightingMixin, LightingModelConfig, active_rays_for
+from fluonerf_ns.models.radiance_heads import RadianceHeadsConfig, RadianceHeadsMixin
 from fluonerf_ns.models.superposition import BackgroundColor, render_primaries
 
 
 @dataclass
-class FluoNeRFVanillaModelConfig(LightingModelConfig, ModelConfig):
-    """The paper's network (8 × 256 ReLU layers, positional encoding, coarse + fine)."""
+class FluoNeRFVanillaModelConfig(RadianceHeadsConfig, LightingModelConfig, ModelConfig):
+    """The paper's network (8 × 256 ReLU layers, positional encoding, coarse + fine), free or structured heads."""
 
     _target: Type = field(default_factory=lambda: FluoNeRFVanillaModel)
     num_coarse_samples: int = 64
@@ -45,7 +47,7 @@ class FluoNeRFVanillaModelConfig(LightingModelConfig, ModelConfig):
     """The near/far planes above are used instead of nerfstudio's default collider."""
 
 
-class FluoNeRFVanillaModel(LightingMixin, Model):
+class FluoNeRFVanillaModel(RadianceHeadsMixin, LightingMixin, Model):
     config: FluoNeRFVanillaModelConfig
 
     def populate_modules(self):
@@ -56,6 +58,10 @@ class FluoNeRFVanillaModel(LightingMixin, Model):
             base_mlp_num_layers=self.config.base_mlp_num_layers,
             base_mlp_layer_width=self.config.base_mlp_layer_width,
             head_mlp_layer_width=self.config.head_mlp_layer_width,
+            responses=self.primary_responses(),
+            reflectance_basis_size=self.config.reflectance_basis_size,
+            reflectance_basis=self.config.reflectance_basis,
+            num_dyes=self.config.num_dyes,
         )
         self.field_coarse = FluoNeRFVanillaField(**field_args)
         self.field_fine = FluoNeRFVanillaField(**field_args)
@@ -72,7 +78,9 @@ class FluoNeRFVanillaModel(LightingMixin, Model):
         field_outputs = field_module(with_active_primaries(ray_samples, active))
         weights = ray_samples.get_weights(field_outputs[DENSITY])
         primary_images = render_primaries(field_outputs[PRIMARY_RGB], weights, self.config.background_color)
-        return self.lighting_outputs(primary_images, coeffs), weights
+        outputs = self.lighting_outputs(primary_images, coeffs)
+        outputs.update(self.dye_outputs(field_outputs, weights, coeffs, self.config.background_color))
+        return outputs, weights
 
     def get_outputs(self, ray_bundle: RayBundle) -> Dict[str, torch.Tensor]:
         coeffs = self.ray_coeffs(ray_bundle)
@@ -82,6 +90,8 @@ class FluoNeRFVanillaModel(LightingMixin, Model):
         samples_pdf = self.sampler_pdf(ray_bundle, samples_uniform, weights_coarse.detach())
         outputs, weights_fine = self._render(self.field_fine, samples_pdf, coeffs, active)
         outputs["rgb_linear_coarse"] = coarse["rgb_linear"]
+        if DYE_AMOUNTS in coarse:  # both networks' dyes are kept sparse
+            outputs[DYE_AMOUNTS] = outputs[DYE_AMOUNTS] + coarse[DYE_AMOUNTS]
         outputs["accumulation"] = self.renderer_accumulation(weights_fine)
         outputs["depth"] = self.renderer_depth(weights_fine, samples_pdf)
         outputs["accumulation_coarse"] = self.renderer_accumulation(weights_coarse)
@@ -92,7 +102,10 @@ class FluoNeRFVanillaModel(LightingMixin, Model):
 
     def get_loss_dict(self, outputs, batch, metrics_dict=None):
         # the paper's loss: squared error of coarse and fine renders, both composed with the ray's light
-        return {
+        loss_dict = {
             "rgb_loss_coarse": self.rgb_loss(outputs, batch, "rgb_linear_coarse"),
             "rgb_loss_fine": self.rgb_loss(outputs, batch, "rgb_linear"),
         }
+        if self.training:
+            self.add_fluorescence_sparsity(outputs, loss_dict)
+        return loss_dict

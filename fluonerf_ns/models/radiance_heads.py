@@ -1,0 +1,82 @@
+"""The radiance heads of both FluoNeRF models: free heads (the paper's) or structured heads.
+
+Both backbones, nerfacto's (``models/fluonerf.py``) and NeRF's (``models/fluonerf_vanilla.py``), mix
+in ``RadianceHeadsConfig`` and ``RadianceHeadsMixin``: the options, the primaries and camera the
+structured heads are built from (``fields/structured_heads.py``), the outputs of their fluorescent
+term and its sparsity penalty.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Dict, Literal, Optional
+
+import numpy as np
+import torch
+
+from fluonerf_ns.fields.structured_heads import FLUORESCENCE_AMOUNTS, FLUORESCENT_RGB, PrimaryResponses
+from fluonerf_ns.lights.compose import compose
+from fluonerf_ns.lights.errors import FluoNeRFDataError
+from fluonerf_ns.lights.names import DYE_AMOUNTS, FLUORESCENCE, FLUORESCENCE_LINEAR, FLUORESCENT_STACK
+from fluonerf_ns.models.superposition import BackgroundColor, render_primaries
+
+
+@dataclass
+class RadianceHeadsConfig:
+    """How a FluoNeRF model turns a point's features into its C per-primary colours (mixed into both model configs)."""
+
+    head_type: Literal["free", "structured"] = "free"
+    """'free': one RGB head per primary (the paper's form; each learns from the frames under its primary). 'structured': one spectral reflectance per point seen through the data set's primary spectra and camera, a specular term and sparse fluorescence from a few scene-wide dyes (every frame teaches every primary; needs primary_spectra)."""
+    reflectance_basis_size: int = 3
+    """Structured heads: smooth basis functions of each point's spectral reflectance, sigmoid(Σ β_b φ_b) (3 polynomials: Jakob & Hanika's sigmoid-quadratic spectra)."""
+    reflectance_basis: Literal["polynomial", "gaussian"] = "polynomial"
+    """Structured heads: Legendre polynomials over 360-760 nm, or a constant plus Gaussian bumps."""
+    num_dyes: int = 4
+    """Structured heads: scene-wide fluorescent dyes with learned absorption and emission spectra (0: reflectance only, the wavelength-preserving model of NeRD-like relighting)."""
+    fluorescence_sparsity_mult: float = 1e-3
+    """Structured heads: weight of the L1 penalty on the rendered dye amounts (fluorescence lives in few places)."""
+
+
+class RadianceHeadsMixin:
+    """Mixed into a FluoNeRF model after ``LightingMixin`` (it reads the lighting's spectra and scales)."""
+
+    def primary_responses(self) -> Optional[PrimaryResponses]:
+        """The primaries and camera for structured heads (None for free heads)."""
+        if self.config.head_type == "free":  # type: ignore[attr-defined]
+            return None
+        if self.primary_spectra is None:  # type: ignore[attr-defined]
+            raise FluoNeRFDataError(
+                "--pipeline.model.head-type structured renders each point's reflectance through the primaries' spectra: "
+                "the data set gives no 'primary_spectra' (add them, or keep head-type free)"
+            )
+        from fluonerf_ns.spectra.camera import DEFAULT_CAMERA, camera_sensitivities
+
+        camera = self.light_context.camera or DEFAULT_CAMERA  # type: ignore[attr-defined]
+        return PrimaryResponses.from_spectra(
+            np.asarray(self.primary_spectra, np.float64), camera_sensitivities(camera), self.coeff_scale.cpu().numpy()  # type: ignore[attr-defined]
+        )
+
+    def fluorescence_outputs(self, fluorescent_primaries: torch.Tensor, coeffs: torch.Tensor) -> Dict[str, torch.Tensor]:
+        """The learned fluorescent part of the image under the rays' light (linear and displayed)."""
+        primaries = fluorescent_primaries / self.coeff_scale.to(fluorescent_primaries)[:, None]  # type: ignore[attr-defined]
+        linear = compose(primaries, coeffs)
+        outputs = {FLUORESCENCE_LINEAR: linear, FLUORESCENCE: self.encode_for_display(linear, coeffs)}  # type: ignore[attr-defined]
+        if self._return_primary_stack:  # type: ignore[attr-defined]  # the viewer's panel recomposes the physical fluorescence view from it
+            outputs[FLUORESCENT_STACK] = primaries.reshape(primaries.shape[0], -1)
+        return outputs
+
+    def dye_outputs(self, field_outputs: Dict[str, torch.Tensor], weights: torch.Tensor, coeffs: torch.Tensor,
+                    background_color: BackgroundColor) -> Dict[str, torch.Tensor]:
+        """With dyes: the rendered dye amounts (for the penalty) and, in evaluation, the fluorescent image."""
+        if FLUORESCENCE_AMOUNTS not in field_outputs:
+            return {}
+        outputs = {DYE_AMOUNTS: torch.sum(weights * field_outputs[FLUORESCENCE_AMOUNTS], dim=-2)}
+        if not self.training:  # type: ignore[attr-defined]
+            fluorescent = render_primaries(field_outputs[FLUORESCENT_RGB], weights, background_color)
+            outputs.update(self.fluorescence_outputs(fluorescent, coeffs))
+        return outputs
+
+    def add_fluorescence_sparsity(self, outputs: Dict[str, torch.Tensor], loss_dict: Dict[str, torch.Tensor]) -> None:
+        """The L1 penalty on the rendered dye amounts: fluorescence lives in few places."""
+        if DYE_AMOUNTS in outputs and self.config.fluorescence_sparsity_mult > 0:  # type: ignore[attr-defined]
+            loss_dict["fluorescence_sparsity"] = self.config.fluorescence_sparsity_mult * outputs[DYE_AMOUNTS].sum(-1).mean()  # type: ignore[attr-defined]
