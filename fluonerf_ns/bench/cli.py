@@ -1,15 +1,18 @@
 """fluonerf-bench: run methods on generated scenes at fixed iteration budgets and test the paper's findings.
 
     fluonerf-bench --preset quick --output-dir outputs/bench-quick      # ~10 min on 2 CPU cores
-    fluonerf-bench --preset default --output-dir outputs/bench           # ~45 min on 2 CPU cores
+    fluonerf-bench --preset default --output-dir outputs/bench           # ~1.5 h on 2 CPU cores
+    fluonerf-bench --preset default --seeds 3 --output-dir outputs/bench # mean ± spread of 3 seeds
     fluonerf-bench --preset gpu --output-dir outputs/bench-gpu           # one GPU
     fluonerf-bench --preset quick --methods fluonerf-cpu fluonerf-wnerf-cpu --scenes pumpkin-display
     fluonerf-bench --report-only --output-dir outputs/bench-quick        # redo tables and figures
     fluonerf-bench --preset default --output-dir outputs/bench --resume  # after a kill: train only what is missing
     fluonerf-bench --preset gpu --ray-address ray://head:10001 ...      # on an existing Ray cluster
 
-The runs are Ray tasks, one per scene (its runs interleaved in one process; fluonerf_ns/bench/scheduler.py),
-on a local Ray runtime unless --ray-address or RAY_ADDRESS names a cluster.
+The runs are Ray tasks, one per scene and seed (its runs interleaved in one process;
+fluonerf_ns/bench/scheduler.py), on a local Ray runtime unless --ray-address or RAY_ADDRESS names a
+cluster. With --seeds N every run is trained at seeds SEED .. SEED+N-1; tables and figures give the
+mean ± half the range, and findings count a gap only beyond it (fluonerf_ns/bench/seeds.py).
 
 Every run is evaluated at fractions of its budget (all metrics, per test light, masked to
 fluorescent pixels and depth edges), giving error-versus-time curves; beside them, reference
@@ -22,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import shutil
 import sys
 import time
 from dataclasses import dataclass
@@ -72,7 +76,9 @@ class Bench:
     device: Optional[Literal["cpu", "cuda"]] = None
     """Override the preset's device."""
     seed: int = 42
-    """Seed of every run's initialisation."""
+    """Seed of every run's initialisation (the first seed with --seeds)."""
+    seeds: int = 1
+    """Train every run at this many seeds (SEED, SEED+1, ...); the report gives the mean ± half range."""
     regenerate: bool = False
     """Re-render the scenes even when the output folder has them."""
     plots: bool = True
@@ -115,6 +121,9 @@ class Bench:
         from fluonerf_ns.bench.report import write_report
 
         out = self.output_dir
+        if self.seeds < 1:
+            raise SystemExit(f"fluonerf-bench: --seeds {self.seeds}: must be at least 1")
+        seeds = [self.seed + i for i in range(self.seeds)]
         if self.report_only:
             results = json.loads((out / "results.json").read_text())
             summary = write_report(results, out, self.plots)
@@ -129,9 +138,13 @@ class Bench:
         (out / "work").mkdir(exist_ok=True)
         if not self.resume:
             scheduler.clear_records(out)
-        (out / "work" / "plan.json").write_text(json.dumps(scheduler.plan_json(preset, out, self.regenerate, self.seed), indent=1))
-        work = scheduler.missing_work(preset, out, self.seed)
+        if self.regenerate:  # here, once: every seed's task of a scene then generates it under one lock
+            for spec in preset.scenes:
+                shutil.rmtree(out / "data" / spec.key, ignore_errors=True)
+        (out / "work" / "plan.json").write_text(json.dumps(scheduler.plan_json(preset, out, self.regenerate, seeds), indent=1))
+        work = scheduler.missing_work(preset, out, seeds)
         todo = sum(len(runs) for runs, _ in work.values())
+        total = len(preset.runs) * len(seeds)
         load_start = _load()
         failures: Dict[str, str] = {}
         where = "nothing to run"
@@ -141,22 +154,26 @@ class Bench:
             where = scheduler.start_ray(self.ray_address, workers)
             if where is None:
                 where = "this process (no Ray runtime)"
-            print(f"fluonerf-bench {preset.name}: {todo} of {len(preset.runs)} runs on {len(work)} scene task(s), {where} "
-                  f"(progress: {out}/work/<scene>.log)", flush=True)
+            print(f"fluonerf-bench {preset.name}: {todo} of {total} runs on {len(work)} scene task(s) "
+                  f"(seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, seeds))}), {where} "
+                  f"(progress: {out}/work/<scene>__seed<seed>.log)", flush=True)
             try:
                 if ray.is_initialized():
-                    failures = scheduler.run_tasks(preset, out, work, self.regenerate, self.seed)
+                    failures = scheduler.run_tasks(preset, out, work, False)
                 else:
-                    failures = scheduler.run_in_process(preset, out, work, self.regenerate, self.seed)
+                    failures = scheduler.run_in_process(preset, out, work, False)
             finally:
                 ray.shutdown()
-        merged = scheduler.collect(preset, out, self.seed)
+        else:
+            print(f"fluonerf-bench {preset.name}: all {total} runs are stored in {out}, nothing to run", flush=True)
+        merged = scheduler.collect(preset, out, seeds)
         merged["meta"] = {
             "preset": preset.name,
             "description": preset.description,
             "workers": workers,
             "ray": where,
-            "resumed_runs": len(preset.runs) - todo,
+            "resumed_runs": total - todo,
+            "seeds": seeds,
             "failed": failures,
             "threads": preset.threads,
             "device": preset.device,
@@ -196,8 +213,10 @@ def _load() -> str:
 
 
 def _print_findings(findings, out: Path) -> None:
+    from fluonerf_ns.bench.report import verdict_text
+
     for f in findings:
-        print(f"({f['finding']}) {f['claim']}: {f['verdict'].upper()} - {f['summary']}", flush=True)
+        print(f"({f['finding']}) {f['claim']}: {verdict_text(f).upper()} - {f['summary']}", flush=True)
     print(f"tables and figures: {out}/report.md, results.json, curves.csv, per_light.csv, bench_*.png", flush=True)
 
 

@@ -1,11 +1,16 @@
 """The paper's five findings, tested on the bench's results (each with its numbers and a verdict).
 
 The results object is the bench's ``results.json``: ``runs[key]`` with ``scene``, ``method``,
-``family``, ``backbone``, ``training_set``, ``curve`` (one entry per evaluation: step, times,
-``summary`` per light) and ``references[scene]`` (oracles and fit residuals).
+``family``, ``backbone``, ``heads``, ``training_set``, ``curve`` (one entry per evaluation: step,
+times, ``summary`` per light, and with several seeds their mean and ``spread_summary``) and
+``references[scene]`` (oracles and fit residuals).
 
-Verdicts are 'supported', 'not supported' or 'not tested' (a run is missing). A difference
-smaller than ``TIE_DB`` counts as a tie, which 'at least as good as' accepts.
+Findings 1-4 are tested for each kind of fluonerf radiance heads in the results ('free', the
+paper's, and 'structured'): every row names its heads, and ``verdicts`` holds one verdict per kind;
+``verdict`` is the free heads' (the paper's method). Verdicts are 'supported', 'partly supported',
+'not supported' or 'not tested' (a run is missing). A gap counts only beyond ``seeds.margin_db``:
+the larger seed spread of the two rows compared, at least ``TIE_DB``; within it the rows are tied,
+which 'at least as good as' accepts.
 """
 
 from __future__ import annotations
@@ -14,9 +19,11 @@ from typing import Callable, Dict, List, Optional, Sequence
 
 import numpy as np
 
-TIE_DB = 0.1
-#: display lights rich in short wavelengths (violet, blue, green) and the others
-DISPLAY_SHORT = ("P", "PB", "BG", "GY")
+from fluonerf_ns.bench.seeds import TIE_DB, margin_db
+
+#: display lights rich in short wavelengths (violet, blue, green) and the others; B and G are the
+#: display's own blue and green, tested on the scenes that list them (presets.PAINTS_EXTRA_TEST_LIGHTS)
+DISPLAY_SHORT = ("P", "PB", "BG", "GY", "B", "G")
 DISPLAY_LONG = ("RP", "YR", "W")
 STAGE_SHORT = ("blue-bulb", "green-bulb")
 STAGE_LONG = ("red-bulb", "A")
@@ -27,12 +34,20 @@ def final(run: Dict) -> Dict[str, Dict[str, float]]:
     return run["curve"][-1]["summary"]
 
 
-def find_run(results: Dict, scene: str, family: str, backbone: str, training_set: Optional[str] = None) -> Optional[Dict]:
+def find_run(
+    results: Dict, scene: str, family: str, backbone: str, training_set: Optional[str] = None, heads: str = "free"
+) -> Optional[Dict]:
     for run in results["runs"].values():
-        if run["scene"] == scene and run["family"] == family and run["backbone"] == backbone:
+        if run["scene"] == scene and run["family"] == family and run["backbone"] == backbone and run.get("heads", "free") == heads:
             if training_set is None or run["training_set"] == training_set:
                 return run
     return None
+
+
+def _our_heads(results: Dict) -> List[str]:
+    """The kinds of fluonerf radiance heads the findings are tested for, the paper's first."""
+    present = {r.get("heads", "free") for r in results["runs"].values() if r["family"] == "fluonerf"}
+    return [h for h in ("free", "structured") if h in present]
 
 
 def _value(summary: Dict, light: str, key: str = "psnr") -> float:
@@ -69,22 +84,39 @@ def _backbones(results: Dict) -> List[str]:
     return sorted({r["backbone"] for r in results["runs"].values()}, key=lambda b: order.get(b, 9))
 
 
-def _conclude(number: int, rows: List[Dict], criteria: Sequence[bool], describe: Callable[[Dict], str]) -> Dict:
-    """A finding from its rows: supported when every criterion holds, partly when some do; one summary per row."""
+def _conclude(number: int, rows: List[Dict], criteria: Callable[[List[Dict]], Sequence[bool]], describe: Callable[[Dict], str]) -> Dict:
+    """A finding from its rows: per kind of heads, supported when every criterion holds for its rows, partly
+    when some do; ``verdict`` is the free heads' (else the first kind's); one summary per row."""
     if not rows:
         return {"finding": number, "verdict": "not tested", "rows": []}
-    verdict = "supported" if all(criteria) else "partly supported" if any(criteria) else "not supported"
-    return {"finding": number, "verdict": verdict, "summary": "; ".join(describe(r) for r in rows), "rows": rows}
+    verdicts = {}
+    for heads in dict.fromkeys(r.get("heads", "free") for r in rows):
+        held = list(criteria([r for r in rows if r.get("heads", "free") == heads]))
+        verdicts[heads] = "supported" if all(held) else "partly supported" if any(held) else "not supported"
+    verdict = verdicts.get("free", next(iter(verdicts.values())))
+    return {"finding": number, "verdict": verdict, "verdicts": verdicts, "summary": "; ".join(describe(r) for r in rows), "rows": rows}
+
+
+def _beyond(gap: float, margin: float) -> str:
+    """' (beyond the ±x dB spread)' / ' (within ...)' when the margin is a seed spread, '' for one seed."""
+    if not np.isfinite(gap) or margin <= TIE_DB:
+        return ""
+    return f" ({'beyond' if abs(gap) > margin else 'within'} the {margin:.2f} dB seed spread)"
 
 
 def _summary_1(r: Dict) -> str:
+    reflective = (
+        f"; on fluorescent pixels {_fmt(r['gap_fluorescent_vs_reflective_db'])} dB over the reflectance-only heads"
+        f"{_beyond(r['gap_fluorescent_vs_reflective_db'], r['margin_fluorescent_vs_reflective_db'])}"
+        if np.isfinite(r.get("gap_fluorescent_vs_reflective_db", float("nan"))) else ""
+    )
     return (
-        f"{r['scene']} ({r['backbone']}): PSNR gain {_fmt(r['gap_all_db'])} dB overall, "
+        f"{r['scene']} ({r['ours']}): PSNR gain {_fmt(r['gap_all_db'])} dB overall{_beyond(r['gap_all_db'], r['margin_db'])}, "
         f"{_fmt(r['gap_short_db'])} dB under {'/'.join(r['short_lights'])} vs {_fmt(r['gap_long_db'])} dB under "
         f"{'/'.join(r['long_lights'])}, {_fmt(r['gap_fluorescent_db'])} dB on fluorescent pixels "
         f"(white balance of the exact white image: {r['wb_ceiling_short_db']:.1f} dB under the short-wavelength lights, "
         f"{r['wb_ceiling_long_db']:.1f} dB under the others, {r['wb_ceiling_fluorescent_db']:.1f} dB on fluorescent pixels; "
-        f"lights where it is exact left out)"
+        f"lights where it is exact left out){reflective}"
     )
 
 
@@ -93,17 +125,27 @@ def finding_1(results: Dict) -> Dict:
     rows = []
     for scene in _scenes(results, fluorescent=True):
         rig = results["scenes"][scene]["rig"]
-        short, long = (DISPLAY_SHORT, DISPLAY_LONG) if rig == "display" else (STAGE_SHORT, STAGE_LONG)
-        for backbone in _backbones(results):
-            ours, wnerf = find_run(results, scene, "fluonerf", backbone, "primaries"), find_run(results, scene, "wnerf", backbone)
+        for backbone, heads in [(b, h) for b in _backbones(results) for h in _our_heads(results)]:
+            ours, wnerf = find_run(results, scene, "fluonerf", backbone, "primaries", heads), find_run(results, scene, "wnerf", backbone)
             if ours is None or wnerf is None:
                 continue
+            short, long = (DISPLAY_SHORT, DISPLAY_LONG) if rig == "display" else (STAGE_SHORT, STAGE_LONG)
             gaps = _gaps(final(ours), final(wnerf))
+            short, long = tuple(l for l in short if l in gaps), tuple(l for l in long if l in gaps)
             ceiling = results["references"].get(scene, {}).get("oracle_white_balance", {})
+            reflective = find_run(results, scene, "fluonerf", backbone, "primaries", "reflective") if heads == "structured" else None
             rows.append(
                 {
                     "scene": scene,
                     "backbone": backbone,
+                    "heads": heads,
+                    "ours": ours["name"],
+                    "margin_db": margin_db(ours, wnerf),
+                    "gap_fluorescent_vs_reflective_db": (
+                        _value(final(ours), "all", "psnr_fluorescent") - _value(final(reflective), "all", "psnr_fluorescent")
+                        if reflective else float("nan")
+                    ),
+                    "margin_fluorescent_vs_reflective_db": margin_db(ours, reflective, key="psnr_fluorescent") if reflective else float("nan"),
                     "wb_ceiling_short_db": _mean([_value(ceiling, l) for l in short]),
                     "wb_ceiling_long_db": _mean([_value(ceiling, l) for l in long if np.isfinite(_value(ceiling, l))]),
                     "wb_ceiling_fluorescent_db": _mean([_value(ceiling, l, "psnr_fluorescent") for l in ceiling if l != "all"]),
@@ -117,16 +159,19 @@ def finding_1(results: Dict) -> Dict:
                     "long_lights": list(long),
                 }
             )
-    criteria = (
-        all(r["gap_all_db"] > TIE_DB for r in rows),  # beats W-NeRF
-        all(r["gap_short_db"] > r["gap_long_db"] for r in rows),  # more under the short-wavelength lights
-    )
+    def criteria(group):
+        return (
+            all(r["gap_all_db"] > r["margin_db"] for r in group),  # beats W-NeRF, beyond the seed spread
+            all(r["gap_short_db"] > r["gap_long_db"] for r in group),  # more under the short-wavelength lights
+        )
+
     return _conclude(1, rows, criteria, _summary_1)
 
 
 def _summary_2(r: Dict) -> str:
     return (
-        f"{r['scene']} ({r['backbone']}): PSNR gain {_fmt(r['gap_all_db'])} dB overall, {_fmt(r['gap_edges_db'])} dB at depth edges "
+        f"{r['scene']} ({r['ours']}): PSNR gain {_fmt(r['gap_all_db'])} dB overall{_beyond(r['gap_all_db'], r['margin_db'])}, "
+        f"{_fmt(r['gap_edges_db'])} dB at depth edges "
         f"vs {_fmt(r['gap_nonedges_db'])} dB elsewhere; edges are {r['edge_pixel_fraction']:.0%} of pixels and hold "
         f"{_share(r['excess_error_share_at_edges'])} of RGB-NeRF's extra squared error"
     )
@@ -136,8 +181,8 @@ def finding_2(results: Dict) -> Dict:
     """fluonerf beats RGB-NeRF, whose extra error sits at depth edges."""
     rows = []
     for scene in _scenes(results, fluorescent=True):
-        for backbone in _backbones(results):
-            ours, rgb = find_run(results, scene, "fluonerf", backbone, "primaries"), find_run(results, scene, "rgbnerf", backbone)
+        for backbone, heads in [(b, h) for b in _backbones(results) for h in _our_heads(results)]:
+            ours, rgb = find_run(results, scene, "fluonerf", backbone, "primaries", heads), find_run(results, scene, "rgbnerf", backbone)
             if ours is None or rgb is None:
                 continue
             a, b = final(ours)["all"], final(rgb)["all"]
@@ -147,6 +192,9 @@ def finding_2(results: Dict) -> Dict:
                 {
                     "scene": scene,
                     "backbone": backbone,
+                    "heads": heads,
+                    "ours": ours["name"],
+                    "margin_db": margin_db(ours, rgb),
                     "gap_all_db": a["psnr"] - b["psnr"],
                     "gap_edges_db": a.get("psnr_edges", float("nan")) - b.get("psnr_edges", float("nan")),
                     "gap_nonedges_db": a.get("psnr_nonedges", float("nan")) - b.get("psnr_nonedges", float("nan")),
@@ -156,10 +204,12 @@ def finding_2(results: Dict) -> Dict:
                     "fluonerf_error_share_at_edges": a.get("sse_edges_per_pixel", float("nan")) / a.get("sse_per_pixel", float("nan")),
                 }
             )
-    criteria = (
-        all(r["gap_all_db"] > TIE_DB for r in rows),  # beats RGB-NeRF
-        all(r["gap_edges_db"] > r["gap_nonedges_db"] for r in rows),  # more at depth edges
-    )
+    def criteria(group):
+        return (
+            all(r["gap_all_db"] > r["margin_db"] for r in group),  # beats RGB-NeRF, beyond the seed spread
+            all(r["gap_edges_db"] > r["gap_nonedges_db"] for r in group),  # more at depth edges
+        )
+
     return _conclude(2, rows, criteria, _summary_2)
 
 
@@ -177,7 +227,7 @@ def _correlation(x: Sequence[float], y: Sequence[float]) -> float:
 
 def _summary_3(r: Dict) -> str:
     return (
-        f"{r['scene']} ({r['backbone']}, {r['fit']} fit), 12 LEDs vs {r['three_primaries_run']}: {_fmt(r['gap_broadband_db'])} dB under "
+        f"{r['scene']} ({r['ours']}, {r['fit']} fit), 12 LEDs vs {r['three_primaries_run']}: {_fmt(r['gap_broadband_db'])} dB under "
         f"{'/'.join(BROADBAND)}, {_fmt(r['gap_all_db'])} dB overall; correlation of the per-light gap with the "
         f"spectral-residual gap {_fmt(r['correlation_with_residual_gap'])}, with the oracle gap {_fmt(r['correlation_with_oracle_gap'])}"
     )
@@ -196,8 +246,8 @@ def finding_3(results: Dict) -> Dict:
             key = "summary" if fit == "response" else f"summary_{fit}"
             residual_12 = references.get("fits", {}).get("primaries", {}).get(fit, {})
             residual_3 = references.get("fits", {}).get("rgb", {}).get(fit, {})
-            for backbone in _backbones(results):
-                twelve = find_run(results, scene, "fluonerf", backbone, "primaries")
+            for backbone, heads in [(b, h) for b in _backbones(results) for h in _our_heads(results)]:
+                twelve = find_run(results, scene, "fluonerf", backbone, "primaries", heads)
                 for other_family, other_set in (("fluonerf", "rgb"), ("rgbnerf", "rgb")):
                     three = find_run(results, scene, other_family, backbone, other_set)
                     if twelve is None or three is None or key not in twelve["curve"][-1] or key not in three["curve"][-1]:
@@ -216,6 +266,9 @@ def finding_3(results: Dict) -> Dict:
                         {
                             "scene": scene,
                             "backbone": backbone,
+                            "heads": heads,
+                            "ours": twelve["name"],
+                            "margin_db": margin_db(twelve, three),
                             "fit": fit,
                             "three_primaries_run": three["name"],
                             "gap_broadband_db": _mean([gaps.get(l, float("nan")) for l in BROADBAND]),
@@ -227,17 +280,20 @@ def finding_3(results: Dict) -> Dict:
                             "correlation_with_oracle_gap": _correlation([gaps[l] for l in lights], [oracle_gap[l] for l in lights]),
                         }
                     )
-    main = [r for r in rows if r["three_primaries_run"].startswith("fluonerf")] or rows
-    criteria = (
-        all(r["gap_broadband_db"] > TIE_DB for r in main),  # 12 LEDs beat 3 primaries under broadband lights
-        all(np.isfinite(r["correlation_with_residual_gap"]) and r["correlation_with_residual_gap"] > 0.5 for r in main),
-    )
+    def criteria(group):
+        main = [r for r in group if r["three_primaries_run"].startswith("fluonerf")] or group
+        return (
+            all(r["gap_broadband_db"] > r["margin_db"] for r in main),  # 12 LEDs beat 3 primaries under broadband lights
+            all(np.isfinite(r["correlation_with_residual_gap"]) and r["correlation_with_residual_gap"] > 0.5 for r in main),
+        )
+
     return _conclude(3, rows, criteria, _summary_3)
 
 
 def _summary_4(r: Dict) -> str:
     return (
-        f"{r['scene']} ({r['backbone']}): PSNR {_fmt(r['gap_all_db'])} dB, ΔE2000 better by {_fmt(r['gap_delta_e'])}; "
+        f"{r['scene']} ({r['ours']}): PSNR {_fmt(r['gap_all_db'])} dB{_beyond(r['gap_all_db'], r['margin_db'])}, "
+        f"ΔE2000 better by {_fmt(r['gap_delta_e'])}; "
         f"white balance of the exact white image reaches {r['oracle_white_balance_psnr']:.1f} dB (mean over the lights where it is not exact)"
     )
 
@@ -246,8 +302,8 @@ def finding_4(results: Dict) -> Dict:
     """Purely reflective scene: fluonerf at least as good as W-NeRF."""
     rows = []
     for scene in _scenes(results, fluorescent=False):
-        for backbone in _backbones(results):
-            ours, wnerf = find_run(results, scene, "fluonerf", backbone, "primaries"), find_run(results, scene, "wnerf", backbone)
+        for backbone, heads in [(b, h) for b in _backbones(results) for h in _our_heads(results)]:
+            ours, wnerf = find_run(results, scene, "fluonerf", backbone, "primaries", heads), find_run(results, scene, "wnerf", backbone)
             if ours is None or wnerf is None:
                 continue
             gaps = _gaps(final(ours), final(wnerf))
@@ -255,6 +311,9 @@ def finding_4(results: Dict) -> Dict:
                 {
                     "scene": scene,
                     "backbone": backbone,
+                    "heads": heads,
+                    "ours": ours["name"],
+                    "margin_db": margin_db(ours, wnerf),
                     "gap_all_db": gaps["all"],
                     "gap_delta_e": _value(final(wnerf), "all", "delta_e2000") - _value(final(ours), "all", "delta_e2000"),
                     "per_light_db": gaps,
@@ -263,7 +322,8 @@ def finding_4(results: Dict) -> Dict:
                     ),
                 }
             )
-    return _conclude(4, rows, (all(r["gap_all_db"] >= -TIE_DB for r in rows),), _summary_4)
+    # not worse than W-NeRF beyond the seed spread
+    return _conclude(4, rows, lambda group: (all(r["gap_all_db"] >= -r["margin_db"] for r in group),), _summary_4)
 
 
 def time_to_reach(curve: List[Dict], target: float, clock: str = "train_wall_s") -> float:

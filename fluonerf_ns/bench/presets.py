@@ -5,7 +5,9 @@ their iteration budgets. The methods' training sets follow the paper (Tables 1 a
 on the primaries (C, M, Y / 12 LEDs), W-NeRF on the white light (display W / three LEDs on at
 once), RGB-NeRF on R, G, B (one of the three LEDs), every one with the same number of images;
 ``fluonerf@3`` is fluonerf on the RGB-NeRF images (shared density, the three LEDs as primaries),
-the 3-primary side of the 12-versus-3 comparison.
+the 3-primary side of the 12-versus-3 comparison. ``structured-cpu`` and ``reflective-cpu`` are the
+structured radiance heads with and without fluorescence (docs/structured_heads.md), on the same
+images as fluonerf.
 """
 
 from __future__ import annotations
@@ -86,6 +88,11 @@ def method_family(method: str) -> str:
     return "wnerf" if "wnerf" in method else "rgbnerf" if "rgbnerf" in method else "fluonerf"
 
 
+def method_heads(method: str) -> str:
+    """A fluonerf method's radiance heads: 'free' (the paper's), 'structured' or 'reflective' (structured, no fluorescence)."""
+    return "structured" if "structured" in method else "reflective" if "reflective" in method else "free"
+
+
 @dataclass
 class Preset:
     name: str
@@ -104,10 +111,17 @@ class Preset:
         return next(s for s in self.scenes if s.key == key)
 
 
-def _comparison_runs(scene: str, backbone: str, iterations: int, fluorescent: bool, lightstage: bool) -> List[RunSpec]:
+def _comparison_runs(
+    scene: str, backbone: str, iterations: int, fluorescent: bool, lightstage: bool, structured: bool = False
+) -> List[RunSpec]:
     suffix = "" if backbone == "fast" else f"-{backbone}"
     ours = "fluonerf" + suffix
-    runs = [RunSpec(scene, ours, "primaries", iterations), RunSpec(scene, f"fluonerf-wnerf{suffix}", "white", iterations)]
+    runs = [RunSpec(scene, ours, "primaries", iterations)]
+    if structured:
+        runs.append(RunSpec(scene, f"fluonerf-structured{suffix}", "primaries", iterations))
+        if fluorescent:  # what ignoring fluorescence costs
+            runs.append(RunSpec(scene, f"fluonerf-reflective{suffix}", "primaries", iterations))
+    runs.append(RunSpec(scene, f"fluonerf-wnerf{suffix}", "white", iterations))
     if fluorescent:
         runs.append(RunSpec(scene, f"fluonerf-rgbnerf{suffix}", "rgb", iterations))
     if lightstage:
@@ -117,10 +131,14 @@ def _comparison_runs(scene: str, backbone: str, iterations: int, fluorescent: bo
 
 #: lights users try first on a display capture, outside the non-negative cone of C, M, Y (docs/light_fitting.md)
 DISPLAY_EXTRA_TEST_LIGHTS: Tuple[str, ...] = ("A", "blackbody:3000", "R")
+#: the paints scene is also tested under the display's own blue and green, the strongest short-wavelength
+#: lights a display makes (the other scenes' records predate them; their lights stay as they were)
+PAINTS_EXTRA_TEST_LIGHTS: Tuple[str, ...] = DISPLAY_EXTRA_TEST_LIGHTS + ("B", "G")
 
 
 def _display(scene: str, resolution: int, train: int, test: int) -> SceneSpec:
-    return SceneSpec(f"{scene}-display", scene, "display", resolution, train, test, extra_test_lights=DISPLAY_EXTRA_TEST_LIGHTS)
+    extra = PAINTS_EXTRA_TEST_LIGHTS if scene == "paints" else DISPLAY_EXTRA_TEST_LIGHTS
+    return SceneSpec(f"{scene}-display", scene, "display", resolution, train, test, extra_test_lights=extra)
 
 
 def _stage(scene: str, resolution: int, train: int, test: int) -> SceneSpec:
@@ -153,28 +171,30 @@ def default() -> Preset:
         _display("pumpkin", 32, 60, 2),
         _display("cube-and-ball", 32, 60, 2),
         _display("woodwork", 32, 60, 2),
+        # fluorescence over most of the image: white balance alone is below 32 dB under the short-wavelength lights
+        _display("paints", 32, 60, 2),
         # 12 images per LED, as the paper's Table 4 (150 images for 12 LEDs); 5 per LED left the heads unconstrained
         _stage("pumpkin", 32, 144, 2),
     ]
     its = 2000
     runs = (
-        _comparison_runs("pumpkin-display", "cpu", its, True, False)
+        _comparison_runs("pumpkin-display", "cpu", its, True, False, structured=True)
         + [RunSpec("pumpkin-display", "fluonerf-vanilla", "primaries", 100)]
-        + _comparison_runs("cube-and-ball-display", "cpu", its, True, False)
-        + _comparison_runs("woodwork-display", "cpu", its, False, False)
-        + _comparison_runs("pumpkin-lightstage", "cpu", its, True, True)
+        + _comparison_runs("cube-and-ball-display", "cpu", its, True, False, structured=True)
+        + _comparison_runs("woodwork-display", "cpu", its, False, False, structured=True)
+        + _comparison_runs("paints-display", "cpu", its, True, False, structured=True)
+        + _comparison_runs("pumpkin-lightstage", "cpu", its, True, True, structured=True)
     )
     return Preset(
         "default",
         "32 px scenes of 60 training images (light stage: 144, 12 per LED), 2000 iterations of the CPU configs "
-        "at 256 rays (vanilla: 100); "
-        "~40 min on 2 free cores",
+        "at 256 rays (vanilla: 100), free and structured heads; ~1.5 h per seed on 2 free cores",
         scenes,
         runs,
         rays_per_batch=256,
         eval_fractions=(0.1, 0.25, 0.5, 1.0),
         slices=20,
-        expected_minutes="40",
+        expected_minutes="90 per seed",
     )
 
 
@@ -221,26 +241,17 @@ def paper() -> Preset:
 
 
 def heads() -> Preset:
-    """The default preset's display scenes and budget: free heads against structured heads (with and
-    without fluorescence) and W-NeRF, the comparison of the structured radiance model."""
+    """The default preset's scenes and budget with only the comparison of the structured radiance model:
+    free heads, structured heads (with and, on fluorescent scenes, without fluorescence) and W-NeRF."""
     base = default()
-    scenes = [s for s in base.scenes if s.rig == "display"]
-    runs: List[RunSpec] = []
-    for scene in scenes:
-        runs += [
-            RunSpec(scene.key, "fluonerf-cpu", "primaries", 2000),
-            RunSpec(scene.key, "fluonerf-structured-cpu", "primaries", 2000),
-            RunSpec(scene.key, "fluonerf-reflective-cpu", "primaries", 2000),
-            RunSpec(scene.key, "fluonerf-wnerf-cpu", "white", 2000),
-        ]
+    runs = [r for r in base.runs if method_family(r.method) != "rgbnerf" and backbone_of(r.method) != "vanilla" and r.training_set != "rgb"]
     return replace(
         base,
         name="heads",
-        description="the default preset's 3 display scenes and budget: free vs structured vs reflectance-only heads vs W-NeRF; "
-        "~35 min on 2 free cores",
-        scenes=scenes,
+        description="the default preset's scenes and budget: free vs structured vs reflectance-only heads vs W-NeRF; "
+        "~1 h per seed on 2 free cores",
         runs=runs,
-        expected_minutes="35",
+        expected_minutes="60 per seed",
     )
 
 

@@ -11,6 +11,7 @@ from typing import Dict, List, Optional, Sequence
 import numpy as np
 
 from fluonerf_ns.bench.findings import all_findings
+from fluonerf_ns.bench.seeds import mean_and_spread_text, seed_count, spread
 
 CURVE_KEYS = (
     "psnr",
@@ -89,6 +90,14 @@ def write_csvs(results: Dict, out: Path) -> None:
                                          fit["response_error_fluorescent"], " ".join(f"{c:.4g}" for c in fit["coeffs"])])
 
 
+def verdict_text(finding: Dict, bold: str = "") -> str:
+    """'supported', or per kind of heads 'free heads: not supported; structured heads: supported'."""
+    verdicts = finding.get("verdicts") or {}
+    if len(verdicts) < 2:
+        return f"{bold}{finding['verdict']}{bold}"
+    return "; ".join(f"{heads} heads: {bold}{verdict}{bold}" for heads, verdict in verdicts.items())
+
+
 def markdown_report(results: Dict, findings: List[Dict], title: str) -> str:
     lines = [f"# {title}", ""]
     meta = results.get("meta", {})
@@ -99,9 +108,17 @@ def markdown_report(results: Dict, findings: List[Dict], title: str) -> str:
             f"load average at start {meta.get('load_average_start', '?')}, at end {meta.get('load_average_end', '?')}.",
             "",
         ]
+    seeds = results.get("seeds") or []
+    if len(seeds) > 1:
+        lines += [
+            f"Every run was trained at {len(seeds)} seeds ({', '.join(map(str, seeds))}). Overall and fluorescent-pixel "
+            "PSNRs are the mean ± half the range over the seeds; per-light columns are means. A verdict between two rows "
+            "counts a gap only beyond the larger of their spreads (at least 0.1 dB).",
+            "",
+        ]
     lines += ["## Findings", "", "| # | claim | verdict | numbers |", "|---|---|---|---|"]
     for f in findings:
-        lines.append(f"| {f['finding']} | {f['claim']} | **{f['verdict']}** | {f['summary']} |")
+        lines.append(f"| {f['finding']} | {f['claim']} | {verdict_text(f, '**')} | {f['summary']} |")
     lines.append("")
     for scene, spec in results["scenes"].items():
         runs = [r for r in results["runs"].values() if r["scene"] == scene]
@@ -118,8 +135,8 @@ def markdown_report(results: Dict, findings: List[Dict], title: str) -> str:
             "another fit (bench.evaluation.EXTRA_FITS): the paper's eq. 4 (spectral), the former non-negative coefficients, "
             "signed fits damped by Tikhonov τ.",
             "",
-            "| row | " + " | ".join(lights) + " | all | fluor. | edges | non-edges | ΔE00 | iters | train s (wall/CPU) |",
-            "|---" * (len(lights) + 8) + "|",
+            "| row | " + " | ".join(lights) + " | all | fluor. | edges | non-edges | ΔE00 | iters | seeds | train s (wall/CPU) |",
+            "|---" * (len(lights) + 9) + "|",
         ]
         for run in runs:
             point = run["curve"][-1]
@@ -127,8 +144,8 @@ def markdown_report(results: Dict, findings: List[Dict], title: str) -> str:
             overall = summary["all"]
             lines.append(
                 f"| {run['name']} | " + " | ".join(_num(summary[l]["psnr"]) for l in lights)
-                + f" | **{_num(overall['psnr'])}** | {_num(overall.get('psnr_fluorescent'))} | {_num(overall.get('psnr_edges'))} | "
-                f"{_num(overall.get('psnr_nonedges'))} | {_num(overall.get('delta_e2000'))} | {point['step']} | "
+                + f" | **{mean_and_spread_text(run)}** | {mean_and_spread_text(run, key='psnr_fluorescent')} | {_num(overall.get('psnr_edges'))} | "
+                f"{_num(overall.get('psnr_nonedges'))} | {_num(overall.get('delta_e2000'))} | {point['step']} | {seed_count(run)} | "
                 f"{point['train_wall_s']:.0f} / {point['train_cpu_s']:.0f} |"
             )
         for run, fit in [(r, k[len("summary_"):]) for r in runs for k in r["curve"][-1] if k.startswith("summary_")]:
@@ -140,7 +157,7 @@ def markdown_report(results: Dict, findings: List[Dict], title: str) -> str:
             lines.append(
                 f"| {run['name']}, test lights by {fit} fit | " + " | ".join(_num(summary[l]["psnr"]) for l in lights)
                 + f" | **{_num(overall['psnr'])}** | {_num(overall.get('psnr_fluorescent'))} | {_num(overall.get('psnr_edges'))} | "
-                f"{_num(overall.get('psnr_nonedges'))} | {_num(overall.get('delta_e2000'))} | {point['step']} | |"
+                f"{_num(overall.get('psnr_nonedges'))} | {_num(overall.get('delta_e2000'))} | {point['step']} | {seed_count(run)} | |"
             )
         refs = results["references"].get(scene, {})
         for key, label in REFERENCE_ROWS:
@@ -151,7 +168,7 @@ def markdown_report(results: Dict, findings: List[Dict], title: str) -> str:
             lines.append(
                 f"| *{label}* | " + " | ".join(_num(summary.get(l, {}).get("psnr")) for l in lights)
                 + f" | {_num(overall['psnr'])} | {_num(overall.get('psnr_fluorescent'))} | {_num(overall.get('psnr_edges'))} | "
-                f"{_num(overall.get('psnr_nonedges'))} | {_num(overall.get('delta_e2000'))} | | |"
+                f"{_num(overall.get('psnr_nonedges'))} | {_num(overall.get('delta_e2000'))} | | | |"
             )
         fits = refs.get("fits", {})
         if fits:
@@ -183,10 +200,13 @@ def _plt():
 
 
 STYLE = {"fluonerf": ("tab:blue", "o"), "wnerf": ("tab:orange", "s"), "rgbnerf": ("tab:green", "^")}
+HEADS_STYLE = {"structured": ("tab:cyan", "D"), "reflective": ("tab:olive", "v")}
 
 
 def _style(run: Dict):
     colour, marker = STYLE.get(run["family"], ("tab:gray", "x"))
+    if run.get("heads") in HEADS_STYLE:
+        colour, marker = HEADS_STYLE[run["heads"]]
     if run["family"] == "fluonerf" and run["training_set"] == "rgb":
         colour = "tab:purple"
     if run["backbone"] == "vanilla":
@@ -206,8 +226,13 @@ def plot_error_vs_time(results: Dict, path: Path, clock: str = "train_wall_s") -
                 continue
             colour, marker = _style(run)
             times = [0.0] + [p[clock] for p in run["curve"]]
-            psnrs = [np.nan] + [p["summary"]["all"]["psnr"] for p in run["curve"]]
-            axis.plot(times[1:], psnrs[1:], marker=marker, color=colour, label=f"{run['name']} ({run['curve'][-1]['step']} it)")
+            psnrs = np.array([p["summary"]["all"]["psnr"] for p in run["curve"]])
+            seeds = seed_count(run)
+            label = f"{run['name']} ({run['curve'][-1]['step']} it" + (f", {seeds} seeds)" if seeds > 1 else ")")
+            axis.plot(times[1:], psnrs, marker=marker, color=colour, label=label)
+            if seeds > 1:  # the band spans the seeds' range
+                half = np.array([p.get("spread_summary", {}).get("all", {}).get("psnr", 0.0) for p in run["curve"]])
+                axis.fill_between(times[1:], psnrs - half, psnrs + half, color=colour, alpha=0.15, linewidth=0)
         refs = results["references"].get(scene, {})
         wb = refs.get("oracle_white_balance", {}).get("all", {}).get("psnr")
         top = max((p["summary"]["all"]["psnr"] for r in results["runs"].values() if r["scene"] == scene for p in r["curve"]), default=0.0)
@@ -240,7 +265,9 @@ def plot_per_light(results: Dict, path: Path) -> None:
         for i, run in enumerate(runs):
             colour, _ = _style(run)
             values = [run["curve"][-1]["summary"][l]["psnr"] for l in lights]
-            axis.bar(x + (i - (len(runs) - 1) / 2) * width, values, width, color=colour, label=run["name"], alpha=0.85)
+            errors = [spread(run, l) for l in lights] if seed_count(run) > 1 else None
+            axis.bar(x + (i - (len(runs) - 1) / 2) * width, values, width, color=colour, label=run["name"], alpha=0.85,
+                     yerr=errors, error_kw=dict(elinewidth=0.8, capsize=1.5))
         refs = results["references"].get(scene, {})
         for key, label, style in (
             ("oracle_white_balance", "white-balance ceiling", ("tab:orange", "_")),
@@ -253,7 +280,8 @@ def plot_per_light(results: Dict, path: Path) -> None:
             axis.scatter(x, values, color=style[0], marker=style[1], s=400, linewidths=2, label=f"{label} (capped at 60)", zorder=3)
         axis.set_xticks(x, lights)
         axis.set_ylabel("PSNR, dB")
-        axis.set_title(f"{scene}: per test light (final evaluation)")
+        seeds = max(seed_count(r) for r in runs)
+        axis.set_title(f"{scene}: per test light (final evaluation" + (f"; mean of {seeds} seeds, bars: half range)" if seeds > 1 else ")"))
         finite = [v for r in runs for v in (r["curve"][-1]["summary"][l]["psnr"] for l in lights) if np.isfinite(v)]
         if finite:
             axis.set_ylim(max(0.0, min(finite) - 3.0), None)
@@ -262,6 +290,19 @@ def plot_per_light(results: Dict, path: Path) -> None:
     figure.tight_layout()
     figure.savefig(path, dpi=110)
     plt.close(figure)
+
+
+def _predictions_file(output_dir: Path, run: Dict) -> Optional[Path]:
+    """The kept view's predictions of ``run`` at its first seed (or in the one-seed layout of earlier versions)."""
+    from fluonerf_ns.bench.worker import predictions_path
+
+    seed = (run.get("seeds") or [run.get("seed")])[0]
+    for path in ([predictions_path(output_dir, run["scene"], run["name"], seed)] if seed is not None else []) + [
+        Path(output_dir) / "predictions" / f"{run['scene']}__{run['name']}.npz"
+    ]:
+        if path.is_file():
+            return path
+    return None
 
 
 def _upscale(image: np.ndarray, factor: int) -> np.ndarray:
@@ -282,9 +323,8 @@ def plot_error_maps(results: Dict, output_dir: Path, path: Path, scene: Optional
         rgb = next((r for r in results["runs"].values() if r["scene"] == scene_key and r["family"] == "rgbnerf"), None)
         if ours is None or rgb is None:
             continue
-        folder = output_dir / "predictions"
-        ours_npz, rgb_npz = folder / f"{scene_key}__{ours['name']}.npz", folder / f"{scene_key}__{rgb['name']}.npz"
-        if not (ours_npz.is_file() and rgb_npz.is_file()):
+        ours_npz, rgb_npz = _predictions_file(output_dir, ours), _predictions_file(output_dir, rgb)
+        if ours_npz is None or rgb_npz is None:
             continue
         ours_pred, rgb_pred = np.load(ours_npz), np.load(rgb_npz)
         keys = [k for k in ours_pred.files if k in rgb_pred.files]

@@ -1,13 +1,14 @@
-"""The bench's runs on Ray: one task per scene, stored run by run, resumable.
+"""The bench's runs on Ray: one task per scene and seed, stored run by run, resumable.
 
-A scene's runs are the ones compared with each other, so they form one task
+A scene's runs are the ones compared with each other, so at each seed they form one task
 (``worker.run_scene_logged``) and advance in interleaved slices inside it. Ray places the tasks:
 on a local runtime started here by default (``num_cpus`` = workers, no dashboard, loopback only),
 or on an existing cluster (``--ray-address`` or ``RAY_ADDRESS``), whose nodes must have this
 package installed and see the output folder at the same path (a shared file system).
-A task writes one record per finished run and one per scene (``worker.run_record_path``,
-``worker.scene_record_path``); the results are merged from those records, so a killed bench is
-resumed by training only the runs without a record.
+A task writes one record per finished run and seed and one per scene (``worker.run_record_path``,
+``worker.scene_record_path``); the results are merged from those records (``collect``: the mean
+over the seeds with its spread, ``seeds.aggregate``), so a killed bench is resumed by training only
+the runs without a record.
 """
 
 from __future__ import annotations
@@ -16,10 +17,14 @@ import os
 import shutil
 import time
 from pathlib import Path
-from typing import Dict, List, Optional, Tuple
+from typing import Dict, List, Optional, Sequence, Tuple
 
-from fluonerf_ns.bench.presets import Preset, backbone_of
-from fluonerf_ns.bench.worker import preset_to_json, read_record, run_fingerprint, run_record_path, scene_fingerprint, scene_record_path
+from fluonerf_ns.bench.presets import Preset, backbone_of, method_heads
+from fluonerf_ns.bench.seeds import aggregate
+from fluonerf_ns.bench.worker import preset_to_json, read_record, read_run_record, scene_fingerprint, scene_record_path
+
+Task = Tuple[str, int]
+"""(scene key, seed): one Ray task."""
 
 # relative cost of one iteration, to start the longest scenes first
 _COST = {"vanilla": 50.0}
@@ -36,14 +41,17 @@ def scene_order(preset: Preset) -> List[str]:
     return sorted(cost, key=lambda key: -cost[key])
 
 
-def missing_work(preset: Preset, output_dir: Path, seed: int) -> Dict[str, Tuple[List[str], bool]]:
-    """Per scene: the runs without a valid record and whether its references are missing."""
-    work: Dict[str, Tuple[List[str], bool]] = {}
+def missing_work(preset: Preset, output_dir: Path, seeds: Sequence[int]) -> Dict[Task, Tuple[List[str], bool]]:
+    """Per (scene, seed): the runs without a valid record and whether the scene's references are missing
+    (computed by the scene's first task only). The expensive scenes come first, each scene's seeds in order."""
+    work: Dict[Task, Tuple[List[str], bool]] = {}
     for scene in scene_order(preset):
-        runs = [r.key for r in preset.runs if r.scene == scene and read_record(run_record_path(output_dir, r.key), run_fingerprint(preset, r, seed)) is None]
         references = read_record(scene_record_path(output_dir, scene), scene_fingerprint(preset, scene)) is None
-        if runs or references:
-            work[scene] = (runs, references)
+        for seed in seeds:
+            runs = [r.key for r in preset.runs if r.scene == scene and read_run_record(output_dir, preset, r, seed) is None]
+            if runs or references:
+                work[(scene, seed)] = (runs, references)
+                references = False
     return work
 
 
@@ -52,8 +60,9 @@ def clear_records(output_dir: Path) -> None:
         shutil.rmtree(Path(output_dir) / "work" / name, ignore_errors=True)
 
 
-def log_path(output_dir: Path, scene: str) -> Path:
-    return Path(output_dir) / "work" / f"{scene}.log"
+def log_path(output_dir: Path, task: Task) -> Path:
+    scene, seed = task
+    return Path(output_dir) / "work" / f"{scene}__seed{seed}.log"
 
 
 def log_tail(path: Path) -> str:
@@ -85,27 +94,32 @@ def start_ray(address: Optional[str], workers: int) -> Optional[str]:
     return None
 
 
-def run_in_process(preset: Preset, output_dir: Path, work: Dict[str, Tuple[List[str], bool]], regenerate: bool, seed: int) -> Dict[str, str]:
+def _task_name(task: Task) -> str:
+    return f"{task[0]} (seed {task[1]})"
+
+
+def run_in_process(preset: Preset, output_dir: Path, work: Dict[Task, Tuple[List[str], bool]], regenerate: bool) -> Dict[str, str]:
     """The scene tasks one after another in this process: what ``run_tasks`` does without Ray."""
     from fluonerf_ns.bench import worker
 
     output_dir = Path(output_dir).resolve()
     failures: Dict[str, str] = {}
-    for index, (scene, (runs, references)) in enumerate(work.items()):
-        log = log_path(output_dir, scene)
+    for index, (task, (runs, references)) in enumerate(work.items()):
+        scene, seed = task
+        log = log_path(output_dir, task)
         try:
             failed_runs = worker.run_scene_logged(str(log), preset, scene, runs, output_dir, regenerate, seed, references)
         except Exception as error:  # noqa: BLE001
-            failures[scene] = f"scene {scene}: task failed: {type(error).__name__}: {error}\n{log_tail(log)}"
+            failures[_task_name(task)] = f"scene {_task_name(task)}: task failed: {type(error).__name__}: {error}\n{log_tail(log)}"
             continue
         for key, message in failed_runs.items():
-            failures[key] = f"run {key}: {message}\n{log_tail(log)}"
-        print(f"fluonerf-bench: scene {scene} {'done' if not failed_runs else f'{len(failed_runs)} run(s) failed'} "
+            failures[f"{key}@{seed}"] = f"run {key} (seed {seed}): {message}\n{log_tail(log)}"
+        print(f"fluonerf-bench: scene {_task_name(task)} {'done' if not failed_runs else f'{len(failed_runs)} run(s) failed'} "
               f"({len(work) - index - 1} task(s) left)", flush=True)
     return failures
 
 
-def run_tasks(preset: Preset, output_dir: Path, work: Dict[str, Tuple[List[str], bool]], regenerate: bool, seed: int) -> Dict[str, str]:
+def run_tasks(preset: Preset, output_dir: Path, work: Dict[Task, Tuple[List[str], bool]], regenerate: bool) -> Dict[str, str]:
     """Run the scene tasks of ``work`` on the connected Ray runtime; returns failures (key -> message and log tail)."""
     import ray
 
@@ -116,33 +130,37 @@ def run_tasks(preset: Preset, output_dir: Path, work: Dict[str, Tuple[List[str],
     )
     output_dir = Path(output_dir).resolve()
     pending = {}
-    for scene, (runs, references) in work.items():
-        log = log_path(output_dir, scene)
+    for key, (runs, references) in work.items():
+        scene, seed = key
+        log = log_path(output_dir, key)
         with open(log, "a") as handle:
-            handle.write(f"[{time.strftime('%H:%M:%S')}] task: runs {', '.join(runs) or 'none'}; references {'yes' if references else 'stored'}\n")
+            handle.write(f"[{time.strftime('%H:%M:%S')}] task: runs {', '.join(runs) or 'none'} at seed {seed}; "
+                         f"references {'yes' if references else 'stored'}\n")
         ref = task.remote(str(log), preset, scene, runs, output_dir, regenerate, seed, references)
-        pending[ref] = scene
+        pending[ref] = key
     failures: Dict[str, str] = {}
     while pending:
         (ref,), _ = ray.wait(list(pending), num_returns=1)
-        scene = pending.pop(ref)
-        tail = log_tail(log_path(output_dir, scene))
+        key = pending.pop(ref)
+        tail = log_tail(log_path(output_dir, key))
         try:
             failed_runs = ray.get(ref)
         except Exception as error:  # noqa: BLE001 - the task died (exception, crash, lost node): report it, go on
-            failures[scene] = f"scene {scene}: task failed: {type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}\n{tail}"
-            print(f"fluonerf-bench: scene {scene} FAILED (log {log_path(output_dir, scene)})", flush=True)
+            failures[_task_name(key)] = (f"scene {_task_name(key)}: task failed: {type(error).__name__}: "
+                                         f"{str(error).splitlines()[0] if str(error) else ''}\n{tail}")
+            print(f"fluonerf-bench: scene {_task_name(key)} FAILED (log {log_path(output_dir, key)})", flush=True)
             continue
-        for key, message in failed_runs.items():
-            failures[key] = f"run {key}: {message}\n{tail}"
+        for run_key, message in failed_runs.items():
+            failures[f"{run_key}@{key[1]}"] = f"run {run_key} (seed {key[1]}): {message}\n{tail}"
         state = f"{len(failed_runs)} run(s) failed" if failed_runs else "done"
-        print(f"fluonerf-bench: scene {scene} {state} ({len(pending)} task(s) left)", flush=True)
+        print(f"fluonerf-bench: scene {_task_name(key)} {state} ({len(pending)} task(s) left)", flush=True)
     return failures
 
 
-def collect(preset: Preset, output_dir: Path, seed: int) -> Dict:
-    """Merge the stored records of the preset's scenes and runs, in the preset's order."""
-    merged: Dict = {"scenes": {}, "runs": {}, "references": {}, "generation": {}}
+def collect(preset: Preset, output_dir: Path, seeds: Sequence[int]) -> Dict:
+    """Merge the stored records of the preset's scenes and runs, in the preset's order: ``runs`` holds each
+    run's mean over the seeds it has a record for (``seeds.aggregate``), ``runs_by_seed`` the records."""
+    merged: Dict = {"scenes": {}, "runs": {}, "runs_by_seed": {}, "references": {}, "generation": {}, "seeds": list(seeds)}
     for spec in preset.scenes:
         record = read_record(scene_record_path(output_dir, spec.key), scene_fingerprint(preset, spec.key))
         if record is not None:
@@ -150,11 +168,25 @@ def collect(preset: Preset, output_dir: Path, seed: int) -> Dict:
             merged["generation"][spec.key] = record["result"]["generation"]
             merged["references"][spec.key] = record["result"]["references"]
     for run in preset.runs:
-        record = read_record(run_record_path(output_dir, run.key), run_fingerprint(preset, run, seed))
-        if record is not None and run.scene in merged["scenes"]:
-            merged["runs"][run.key] = record["result"]
+        if run.scene not in merged["scenes"]:
+            continue
+        by_seed = {}
+        for seed in seeds:
+            record = read_run_record(output_dir, preset, run, seed)
+            if record is not None:
+                by_seed[seed] = _with_derived_fields(record["result"], run.method, seed)
+                merged["runs_by_seed"].setdefault(str(seed), {})[run.key] = by_seed[seed]
+        if by_seed:
+            merged["runs"][run.key] = aggregate(by_seed)
     return merged
 
 
-def plan_json(preset: Preset, output_dir: Path, regenerate: bool, seed: int) -> Dict:
-    return {"preset": preset_to_json(preset), "output_dir": str(Path(output_dir).resolve()), "regenerate": regenerate, "seed": seed}
+def _with_derived_fields(result: Dict, method: str, seed: int) -> Dict:
+    """Fields that records of earlier versions lack."""
+    result.setdefault("heads", method_heads(method))
+    result.setdefault("seed", seed)
+    return result
+
+
+def plan_json(preset: Preset, output_dir: Path, regenerate: bool, seeds: Sequence[int]) -> Dict:
+    return {"preset": preset_to_json(preset), "output_dir": str(Path(output_dir).resolve()), "regenerate": regenerate, "seeds": list(seeds)}

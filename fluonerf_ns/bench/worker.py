@@ -1,17 +1,20 @@
 """One bench task: generate a scene, train its runs interleaved, evaluate, store each run as it finishes.
 
-``fluonerf-bench`` starts one Ray task per scene (``run_scene``). A scene's runs are the ones
-compared with each other (fluonerf-cpu and fluonerf-vanilla of one scene, say), so they share one
-process and advance slice by slice. Every finished run is stored at once, atomically (checkpoint,
-predictions, then its record ``work/runs/<scene>__<run>.json`` last, each written to a temporary
-name and renamed), so a killed bench loses only the runs in flight and ``--resume`` trains only
-what has no record. A run that fails is logged with its traceback and the scene's other runs go on.
+``fluonerf-bench`` starts one Ray task per scene and seed (``run_scene``). A scene's runs are the
+ones compared with each other (fluonerf-cpu and fluonerf-vanilla of one scene, say), so they share
+one process and advance slice by slice. Every finished run is stored at once, atomically
+(checkpoint, predictions, then its record ``work/runs/<scene>__<run>__seed<seed>.json`` last, each
+written to a temporary name and renamed), so a killed bench loses only the runs in flight and
+``--resume`` trains only what has no record. A run that fails is logged with its traceback and the
+scene's other runs go on. Tasks of one scene at different seeds share its data set, which the first
+of them generates under a file lock.
 """
 
 from __future__ import annotations
 
 import contextlib
 import dataclasses
+import fcntl
 import json
 import os
 import time
@@ -23,7 +26,7 @@ import numpy as np
 import torch
 
 from fluonerf_ns.bench import evaluation
-from fluonerf_ns.bench.presets import TRANSFORMS, Preset, RunSpec, SceneSpec, backbone_of, method_family
+from fluonerf_ns.bench.presets import TRANSFORMS, Preset, RunSpec, SceneSpec, backbone_of, method_family, method_heads
 from fluonerf_ns.bench.runner import TrainingRun, own_random_state, prepare_config
 
 
@@ -69,13 +72,17 @@ def ensure_scene(spec: SceneSpec, output_dir: Path, regenerate: bool = False) ->
     config = synth_config(spec, output_dir)
     scene_file = output_dir / "scene.json"
     wanted = {k: v for k, v in config.to_json().items() if k not in ("overwrite", "progress", "output_dir")}
-    if scene_file.is_file() and not regenerate:
-        existing = json.loads(scene_file.read_text()).get("config", {})
-        if all(existing.get(k) == v for k, v in wanted.items()) and (output_dir / "transforms_rgbnerf.json").is_file():
-            return {"generated": False, "seconds": 0.0}
-    started = time.perf_counter()
-    generate(config)
-    return {"generated": True, "seconds": time.perf_counter() - started}
+    output_dir.parent.mkdir(parents=True, exist_ok=True)
+    # tasks of one scene at several seeds start together: one generates, the others wait and find it
+    with open(output_dir.parent / f".{output_dir.name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if scene_file.is_file() and not regenerate:
+            existing = json.loads(scene_file.read_text()).get("config", {})
+            if all(existing.get(k) == v for k, v in wanted.items()) and (output_dir / "transforms_rgbnerf.json").is_file():
+                return {"generated": False, "seconds": 0.0}
+        started = time.perf_counter()
+        generate(config)
+        return {"generated": True, "seconds": time.perf_counter() - started}
 
 
 def _fractions(preset: Preset) -> List[float]:
@@ -87,9 +94,19 @@ def _log(message: str) -> None:
     print(f"[{time.strftime('%H:%M:%S')}] {message}", flush=True)
 
 
-def run_record_path(output_dir: Path, run_key: str) -> Path:
-    """Where a finished run's record is stored (its presence means the run is done)."""
-    return Path(output_dir) / "work" / "runs" / (run_key.replace("/", "__") + ".json")
+def run_record_path(output_dir: Path, run_key: str, seed: int) -> Path:
+    """Where a finished run's record at ``seed`` is stored (its presence means the run is done)."""
+    return Path(output_dir) / "work" / "runs" / f"{run_key.replace('/', '__')}__seed{seed}.json"
+
+
+def read_run_record(output_dir: Path, preset: Preset, spec: RunSpec, seed: int) -> Optional[Dict]:
+    """The stored record of run ``spec`` at ``seed``, if made with today's settings; also read from the
+    one-seed layout of earlier versions (``<scene>__<run>.json``, whose fingerprint names its seed)."""
+    fingerprint = run_fingerprint(preset, spec, seed)
+    record = read_record(run_record_path(output_dir, spec.key, seed), fingerprint)
+    if record is None:
+        record = read_record(Path(output_dir) / "work" / "runs" / (spec.key.replace("/", "__") + ".json"), fingerprint)
+    return record
 
 
 def scene_record_path(output_dir: Path, scene_key: str) -> Path:
@@ -141,7 +158,7 @@ def run_scene(
     seed: int = 42,
     references_needed: bool = True,
 ) -> Dict[str, str]:
-    """Generate scene ``scene_key``, train and store its runs ``run_keys``, store its references.
+    """Generate scene ``scene_key``, train and store its runs ``run_keys`` at ``seed``, store its references.
 
     Returns the failed runs (run key -> error line); the finished ones are in their records.
     """
@@ -167,7 +184,7 @@ def run_scene(
             config = prepare_config(
                 ALL_CONFIGS[spec.method],
                 data_dir / TRANSFORMS[spec.training_set],
-                output_dir / "runs",
+                output_dir / "runs" / f"seed{seed}",
                 spec.scene,
                 spec.name,
                 spec.iterations,
@@ -184,6 +201,8 @@ def run_scene(
             "name": spec.name,
             "method": spec.method,
             "family": method_family(spec.method),
+            "heads": method_heads(spec.method),
+            "seed": seed,
             "backbone": backbone_of(spec.method),
             "training_set": spec.training_set,
             "iterations": spec.iterations,
@@ -192,7 +211,7 @@ def run_scene(
             "setup_wall_s": runs[spec.key].setup_wall_s,
             "curve": [],
         }
-        _log(f"run {spec.key}: {spec.method} on {TRANSFORMS[spec.training_set]}, {spec.iterations} iterations")
+        _log(f"run {spec.key}: {spec.method} on {TRANSFORMS[spec.training_set]}, {spec.iterations} iterations, seed {seed}")
 
     keep = evaluation.keep_view(data_dir)
     eval_fractions = {round(f, 6) for f in preset.eval_fractions}
@@ -213,10 +232,10 @@ def run_scene(
             if run is None or spec.key in failed:
                 continue
             try:
-                _evaluate(run, spec, records[spec.key], data_dir, keep, fraction, fraction == last_fraction, output_dir)
+                _evaluate(run, spec, records[spec.key], data_dir, keep, fraction, fraction == last_fraction, output_dir, seed)
                 if fraction == last_fraction:
                     records[spec.key]["checkpoint_config"] = str(run.save())
-                    write_json_atomic(run_record_path(output_dir, spec.key),
+                    write_json_atomic(run_record_path(output_dir, spec.key, seed),
                                       {"fingerprint": run_fingerprint(preset, spec, seed), "result": records[spec.key]})
                     _log(f"run {spec.key}: stored")
                     del runs[spec.key]  # free its memory for the runs still training
@@ -230,7 +249,7 @@ def run_scene(
     return failed
 
 
-def _evaluate(run: TrainingRun, spec: RunSpec, record: Dict, data_dir: Path, keep, fraction: float, last: bool, output_dir: Path) -> None:
+def _evaluate(run: TrainingRun, spec: RunSpec, record: Dict, data_dir: Path, keep, fraction: float, last: bool, output_dir: Path, seed: int) -> None:
     started = time.perf_counter()
     with own_random_state(run):  # whatever the evaluation draws comes from the run's own stream
         evaluated = evaluation.evaluate_run(run.pipeline, data_dir, keep_views=[keep] if last else [])
@@ -239,7 +258,7 @@ def _evaluate(run: TrainingRun, spec: RunSpec, record: Dict, data_dir: Path, kee
     record["curve"].append(point)
     if last:
         record["per_frame"] = evaluated["per_frame"]
-        _save_predictions(output_dir, spec, evaluated["predictions"])
+        _save_predictions(output_dir, spec, evaluated["predictions"], seed)
     _log(
         f"{spec.key} step {run.step}: PSNR {evaluated['summary']['all']['psnr']:.2f} dB, "
         f"train {run.train_wall_s:.0f} s wall / {run.train_cpu_s:.0f} s CPU"
@@ -263,11 +282,15 @@ def run_scene_logged(log_path: str, *args, **kwargs) -> Dict[str, str]:
             raise
 
 
-def _save_predictions(output_dir: Path, spec: RunSpec, predictions) -> None:
-    folder = output_dir / "predictions"
-    folder.mkdir(parents=True, exist_ok=True)
+def predictions_path(output_dir: Path, scene: str, run_name: str, seed: int) -> Path:
+    """The kept test view's predictions of a run at ``seed`` (the error-map figure reads them)."""
+    return Path(output_dir) / "predictions" / f"{scene}__{run_name}__seed{seed}.npz"
+
+
+def _save_predictions(output_dir: Path, spec: RunSpec, predictions, seed: int) -> None:
     arrays = {f"{view}|{light}": image for (view, light), image in predictions.items()}
-    path = folder / f"{spec.scene}__{spec.name}.npz"
+    path = predictions_path(output_dir, spec.scene, spec.name, seed)
+    path.parent.mkdir(parents=True, exist_ok=True)
     temporary = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
     np.savez_compressed(temporary, **arrays)
     os.replace(temporary, path)
