@@ -147,3 +147,49 @@ def test_learned_dyes_are_plotted_and_free_heads_have_none(tmp_path):
     assert png.stat().st_size > 0 and not list((tmp_path / "dyes").glob("*.tmp"))
     with pytest.raises(DyePlotError, match=r"this model learned no dyes: .* \(the model has head_type='free', num_dyes=4\)"):
         learned_dyes(make_pipeline(root).model)
+
+
+def _fit_heads(heads, target, steps=400):
+    """Adam on the heads' radiance for one point against ``target`` [C, 3]; the final squared error."""
+    torch.manual_seed(0)
+    geo, directions = torch.ones(1, 1, 5), torch.ones(1, 1, 4)
+    optimizer = torch.optim.Adam(heads.parameters(), lr=2e-2)
+    for _ in range(steps):
+        error = ((heads(geo, directions)["radiance"][0, 0] - target) ** 2).sum()
+        optimizer.zero_grad()
+        error.backward()
+        optimizer.step()
+    return float(error)
+
+
+def test_the_residual_starts_at_zero_and_explains_what_the_structure_cannot():
+    responses = PrimaryResponses.from_spectra(PRIMARIES, camera_sensitivities(), np.ones(3))
+    torch.manual_seed(0)
+    plain = StructuredRadianceHeads(responses, geo_dim=5, direction_dim=4, num_dyes=0)
+    torch.manual_seed(0)
+    with_residual = StructuredRadianceHeads(responses, geo_dim=5, direction_dim=4, num_dyes=0, residual=True)
+    geo, directions = torch.randn(3, 2, 5), torch.randn(3, 2, 4)
+    out = with_residual(geo, directions)
+    torch.testing.assert_close(out["radiance"], plain(geo, directions)["radiance"])  # the same model at the start
+    assert torch.count_nonzero(out["residual_rgb"]) == 0
+    # a point bright under C and black under M and Y: under M it would reflect the red and blue that Y and C
+    # hold, so no reflectance (and no specular, which keeps each light's colour) can make it
+    target = torch.tensor(np.stack([responses.camera_light[0].sum(-1) * 0.8, np.zeros(3), np.zeros(3)]), dtype=torch.float32)
+    assert _fit_heads(plain, target) > 1e-3
+    assert _fit_heads(with_residual, target) < 1e-6
+
+
+def test_the_residual_is_penalised_on_both_backbones(tmp_path):
+    from fluonerf_ns.method_configs.fluonerf_configs import fluonerf_vanilla_config
+
+    root = write_tiny_dataset(tmp_path / "scene")
+    for base, extra in ((None, {}), (fluonerf_vanilla_config, {"num_coarse_samples": 8, "num_importance_samples": 8})):
+        args = (root,) if base is None else (root, base)
+        pipe = make_pipeline(*args, head_type="structured", structured_residual=True, **extra)
+        pipe.train()
+        _, loss_dict, _ = pipe.get_train_loss_dict(0)
+        assert float(loss_dict["residual_penalty"]) == 0.0  # zero at the start: nothing to penalise yet
+        if base is None:  # the pixels' error reaches the residual (the vanilla NeRF's density is still 0 at step 0)
+            sum(loss_dict.values()).backward()
+            grad = pipe.model.field.structured_heads.residual.layers[-1].weight.grad
+            assert grad is not None and torch.count_nonzero(grad) > 0

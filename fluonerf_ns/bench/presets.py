@@ -89,8 +89,12 @@ def method_family(method: str) -> str:
 
 
 def method_heads(method: str) -> str:
-    """A fluonerf method's radiance heads: 'free' (the paper's), 'structured' or 'reflective' (structured, no fluorescence)."""
-    return "structured" if "structured" in method else "reflective" if "reflective" in method else "free"
+    """A fluonerf method's radiance heads: 'free' (the paper's), 'structured', 'reflective' (structured, no
+    fluorescence) or 'residual' (structured with the per-primary residual)."""
+    for kind in ("structured", "reflective", "residual"):
+        if kind in method:
+            return kind
+    return "free"
 
 
 @dataclass
@@ -245,13 +249,15 @@ def heads() -> Preset:
     free heads, structured heads (with and, on fluorescent scenes, without fluorescence) and W-NeRF."""
     base = default()
     runs = [r for r in base.runs if method_family(r.method) != "rgbnerf" and backbone_of(r.method) != "vanilla" and r.training_set != "rgb"]
+    # and the structured heads with the per-primary residual, on the fluorescent display scenes
+    runs += [RunSpec(s.key, "fluonerf-residual-cpu", "primaries", 2000) for s in base.scenes if s.rig == "display" and s.fluorescent]
     return replace(
         base,
         name="heads",
-        description="the default preset's scenes and budget: free vs structured vs reflectance-only heads vs W-NeRF; "
-        "~1 h per seed on 2 free cores",
+        description="the default preset's scenes and budget: free vs structured (with and without the residual) vs "
+        "reflectance-only heads vs W-NeRF; ~1 h 15 min per seed on 2 free cores",
         runs=runs,
-        expected_minutes="60 per seed",
+        expected_minutes="75 per seed",
     )
 
 

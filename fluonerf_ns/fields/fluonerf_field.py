@@ -57,6 +57,7 @@ class FluoNeRFField(NerfactoField):
         reflectance_basis_size: int = 3,
         reflectance_basis: str = "polynomial",
         num_dyes: int = 4,
+        structured_residual: bool = False,
         **kwargs,
     ) -> None:
         super().__init__(
@@ -84,6 +85,7 @@ class FluoNeRFField(NerfactoField):
                 basis_size=reflectance_basis_size,
                 basis_kind=reflectance_basis,
                 num_dyes=num_dyes,
+                residual=structured_residual,
                 implementation=implementation,
             )
         else:

@@ -27,7 +27,7 @@ class FluoNeRFVanillaField(Field):
         head_mlp_layer_width: width of each primary's view-dependent output branch.
         position_frequencies / direction_frequencies: positional encoding octaves (10 and 4 in NeRF).
         responses: the primaries and camera: structured heads instead of free ones (``StructuredRadianceHeads``).
-        reflectance_basis_size / reflectance_basis / num_dyes: the structured heads' options.
+        reflectance_basis_size / reflectance_basis / num_dyes / structured_residual: the structured heads' options.
     """
 
     def __init__(
@@ -43,6 +43,7 @@ class FluoNeRFVanillaField(Field):
         reflectance_basis_size: int = 3,
         reflectance_basis: str = "polynomial",
         num_dyes: int = 4,
+        structured_residual: bool = False,
     ) -> None:
         super().__init__()
         self.position_encoding = NeRFEncoding(
@@ -75,6 +76,7 @@ class FluoNeRFVanillaField(Field):
                 basis_size=reflectance_basis_size,
                 basis_kind=reflectance_basis,
                 num_dyes=num_dyes,
+                residual=structured_residual,
             )
         else:
             self.primary_heads = PrimaryHeads(

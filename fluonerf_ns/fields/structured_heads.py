@@ -15,6 +15,11 @@ light (superposition, head skipping and the viewer's recomposition stay exact):
   a_j(λ) and emission e_j(λ) spectra, and per-point amounts f_j(x) ≥ 0 (kept sparse by the model's
   penalty): response f_j · (∫ a_j L_c) · (∫ e_j S_k).
 
+Where the structure does not hold (primaries from different directions, inter-reflection, a
+material the basis cannot reach), an optional per-primary residual r_c(x, d) (signed, starting at 0,
+kept small by the model's L1 penalty) adds what the terms above cannot explain; it is linear in the
+light as well.
+
 A learned gain per camera channel absorbs the data set's exposure and any mismatch of the camera's
 overall channel scale. The output has the free heads' form: radiance [R, S, C, 3] in head units
 (the image under primary c at its coefficient scale).
@@ -38,6 +43,8 @@ FLUORESCENCE_AMOUNTS = "fluorescence_amounts"
 """[R, S, J] per-point dye amounts (for the sparsity penalty)."""
 FLUORESCENT_RGB = "fluorescent_rgb"
 """[R, S, C, 3] the fluorescent part of the radiance (the viewer's fluorescence view)."""
+RESIDUAL_RGB = "residual_rgb"
+"""[R, S, C, 3] the per-primary residual (for its penalty)."""
 
 
 def smooth_basis(num_functions: int, kind: str = "polynomial", low_nm: float = 360.0, high_nm: float = 760.0) -> np.ndarray:
@@ -102,6 +109,7 @@ class StructuredRadianceHeads(nn.Module):
         num_dyes: J, scene-wide fluorescent dyes (0: reflectance only, the wavelength-preserving model).
         implementation: nerfstudio MLP implementation.
         basis_kind: 'polynomial' or 'gaussian' (``smooth_basis``).
+        residual: add the per-primary residual term.
     """
 
     def __init__(
@@ -115,6 +123,7 @@ class StructuredRadianceHeads(nn.Module):
         num_dyes: int = 4,
         implementation: str = "torch",
         basis_kind: str = "polynomial",
+        residual: bool = False,
     ) -> None:
         super().__init__()
         self.num_primaries = responses.camera_light.shape[0]
@@ -138,6 +147,14 @@ class StructuredRadianceHeads(nn.Module):
             em = np.stack([np.exp(-0.5 * ((WAVELENGTHS_NM - (480.0 + 50.0 * j)) / 50.0) ** 2) for j in range(num_dyes)])
             self.absorption_logits = nn.Parameter(torch.tensor(np.log(np.expm1(np.maximum(ex, 1e-3))), dtype=torch.float32))
             self.emission_logits = nn.Parameter(torch.tensor(np.log(np.expm1(np.maximum(em, 1e-3))), dtype=torch.float32))
+        self.residual = None
+        if residual:
+            self.residual = MLP(in_dim=geo_dim + direction_dim, num_layers=num_layers, layer_width=layer_width,
+                                out_dim=self.num_primaries * 3, activation=nn.ReLU(), out_activation=None, implementation=implementation)
+            last = getattr(self.residual, "layers", [None])[-1]
+            if isinstance(last, nn.Linear):  # start from the structured model alone
+                nn.init.zeros_(last.weight)
+                nn.init.zeros_(last.bias)
         self.softplus = nn.Softplus()
 
     def dye_spectra(self) -> Dict[str, Tensor]:
@@ -154,9 +171,14 @@ class StructuredRadianceHeads(nn.Module):
         diffuse_out = self.diffuse(geo).float()
         reflectance = torch.sigmoid(diffuse_out[:, : self.basis.shape[0]] @ self.basis)  # [P, N] in [0, 1]
         radiance = torch.einsum("pn,ckn->pck", reflectance, self.camera_light)
-        shine = self.softplus(self.specular(torch.cat([geo, encoded_directions.reshape(len(geo), -1)], dim=-1)).float())
+        view = torch.cat([geo, encoded_directions.reshape(len(geo), -1)], dim=-1)
+        shine = self.softplus(self.specular(view).float())
         radiance = radiance + shine[:, :, None] * self.white[None]
         outputs: Dict[str, Tensor] = {}
+        if self.residual is not None:
+            residual = self.residual(view).float().view(-1, self.num_primaries, 3)
+            radiance = radiance + residual
+            outputs[RESIDUAL_RGB] = (residual * gain).view(*shape, self.num_primaries, 3)
         if self.num_dyes:
             amounts = self.softplus(diffuse_out[:, self.basis.shape[0] :])  # [P, J]
             spectra = self.dye_spectra()

@@ -23,6 +23,7 @@ from fluonerf_ns.method_configs.fluonerf_configs import (
     fluonerf_config,
     fluonerf_cpu_config,
     fluonerf_reflective_cpu_config,
+    fluonerf_residual_cpu_config,
     fluonerf_structured_cpu_config,
     fluonerf_vanilla_config,
 )
@@ -72,6 +73,7 @@ ALL_CONFIGS = {
     "fluonerf-vanilla": fluonerf_vanilla_config,
     "fluonerf-structured-cpu": fluonerf_structured_cpu_config,
     "fluonerf-reflective-cpu": fluonerf_reflective_cpu_config,
+    "fluonerf-residual-cpu": fluonerf_residual_cpu_config,
     "fluonerf-wnerf": wnerf_config,
     "fluonerf-wnerf-cpu": wnerf_cpu_config,
     "fluonerf-wnerf-vanilla": wnerf_vanilla_config,

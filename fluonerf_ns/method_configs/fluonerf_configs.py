@@ -135,6 +135,8 @@ def _heads(base: TrainerConfig, method_name: str, **model_options) -> TrainerCon
 # fluorescence switched off is the wavelength-preserving relighting model (NeRD-like), a baseline
 fluonerf_structured_cpu_config = _heads(fluonerf_cpu_config, "fluonerf-structured-cpu", head_type="structured")
 fluonerf_reflective_cpu_config = _heads(fluonerf_cpu_config, "fluonerf-reflective-cpu", head_type="structured", num_dyes=0)
+# structured heads with the per-primary residual, for what the structure cannot explain
+fluonerf_residual_cpu_config = _heads(fluonerf_cpu_config, "fluonerf-residual-cpu", head_type="structured", structured_residual=True)
 
 fluonerf_method = MethodSpecification(
     config=fluonerf_config,
@@ -154,4 +156,8 @@ fluonerf_structured_cpu_method = MethodSpecification(
 fluonerf_reflective_cpu_method = MethodSpecification(
     config=fluonerf_reflective_cpu_config,
     description="Reflectance-only baseline (CPU size): structured heads without fluorescence, the wavelength-preserving relighting model",
+)
+fluonerf_residual_cpu_method = MethodSpecification(
+    config=fluonerf_residual_cpu_config,
+    description="FluoNeRF (CPU size) with structured heads plus a penalised per-primary residual where the structure does not hold",
 )

@@ -71,6 +71,7 @@ class FluoNeRFModel(RadianceHeadsMixin, LightingMixin, NerfactoModel):
             reflectance_basis_size=self.config.reflectance_basis_size,
             reflectance_basis=self.config.reflectance_basis,
             num_dyes=self.config.num_dyes,
+            structured_residual=self.config.structured_residual,
             hidden_dim=self.config.hidden_dim,
             num_levels=self.config.num_levels,
             max_res=self.config.max_res,
@@ -167,6 +168,6 @@ class FluoNeRFModel(RadianceHeadsMixin, LightingMixin, NerfactoModel):
             )
             assert metrics_dict is not None and "distortion" in metrics_dict
             loss_dict["distortion_loss"] = self.config.distortion_loss_mult * metrics_dict["distortion"]
-            self.add_fluorescence_sparsity(outputs, loss_dict)
+            self.add_structured_penalties(outputs, loss_dict)
             self.camera_optimizer.get_loss_dict(loss_dict)
         return loss_dict

@@ -16,6 +16,7 @@ from nerfstudio.models.base_model import Model, ModelConfig
 
 from fluonerf_ns.fields.fluonerf_field import DENSITY, PRIMARY_RGB, with_active_primaries
 from fluonerf_ns.fields.fluonerf_vanilla_field import FluoNeRFVanillaField
+from fluonerf_ns.fields.structured_heads import RESIDUAL_RGB
 from fluonerf_ns.lights.names import DYE_AMOUNTS
 from fluonerf_ns.models.lighting import LightingMixin, LightingModelConfig, active_rays_for
 from fluonerf_ns.models.radiance_heads import RadianceHeadsConfig, RadianceHeadsMixin
@@ -62,6 +63,7 @@ class FluoNeRFVanillaModel(RadianceHeadsMixin, LightingMixin, Model):
             reflectance_basis_size=self.config.reflectance_basis_size,
             reflectance_basis=self.config.reflectance_basis,
             num_dyes=self.config.num_dyes,
+            structured_residual=self.config.structured_residual,
         )
         self.field_coarse = FluoNeRFVanillaField(**field_args)
         self.field_fine = FluoNeRFVanillaField(**field_args)
@@ -90,8 +92,9 @@ class FluoNeRFVanillaModel(RadianceHeadsMixin, LightingMixin, Model):
         samples_pdf = self.sampler_pdf(ray_bundle, samples_uniform, weights_coarse.detach())
         outputs, weights_fine = self._render(self.field_fine, samples_pdf, coeffs, active)
         outputs["rgb_linear_coarse"] = coarse["rgb_linear"]
-        if DYE_AMOUNTS in coarse:  # both networks' dyes are kept sparse
-            outputs[DYE_AMOUNTS] = outputs[DYE_AMOUNTS] + coarse[DYE_AMOUNTS]
+        for penalised in (DYE_AMOUNTS, RESIDUAL_RGB):  # both networks' dyes and residuals are kept small
+            if penalised in coarse:
+                outputs[penalised] = outputs[penalised] + coarse[penalised]
         outputs["accumulation"] = self.renderer_accumulation(weights_fine)
         outputs["depth"] = self.renderer_depth(weights_fine, samples_pdf)
         outputs["accumulation_coarse"] = self.renderer_accumulation(weights_coarse)
@@ -107,5 +110,5 @@ class FluoNeRFVanillaModel(RadianceHeadsMixin, LightingMixin, Model):
             "rgb_loss_fine": self.rgb_loss(outputs, batch, "rgb_linear"),
         }
         if self.training:
-            self.add_fluorescence_sparsity(outputs, loss_dict)
+            self.add_structured_penalties(outputs, loss_dict)
         return loss_dict

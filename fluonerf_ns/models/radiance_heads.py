@@ -14,7 +14,7 @@ from typing import Dict, Literal, Optional
 import numpy as np
 import torch
 
-from fluonerf_ns.fields.structured_heads import FLUORESCENCE_AMOUNTS, FLUORESCENT_RGB, PrimaryResponses
+from fluonerf_ns.fields.structured_heads import FLUORESCENCE_AMOUNTS, FLUORESCENT_RGB, RESIDUAL_RGB, PrimaryResponses
 from fluonerf_ns.lights.compose import compose
 from fluonerf_ns.lights.errors import FluoNeRFDataError
 from fluonerf_ns.lights.names import DYE_AMOUNTS, FLUORESCENCE, FLUORESCENCE_LINEAR, FLUORESCENT_STACK
@@ -35,6 +35,10 @@ class RadianceHeadsConfig:
     """Structured heads: scene-wide fluorescent dyes with learned absorption and emission spectra (0: reflectance only, the wavelength-preserving model of NeRD-like relighting)."""
     fluorescence_sparsity_mult: float = 1e-3
     """Structured heads: weight of the L1 penalty on the rendered dye amounts (fluorescence lives in few places)."""
+    structured_residual: bool = False
+    """Structured heads: add a per-primary residual (signed, from 0) for what the structure cannot explain: primaries from different directions, inter-reflection."""
+    residual_penalty_mult: float = 1e-2
+    """Structured heads with a residual: weight of the L1 penalty on the rendered residual (it takes over only where it must)."""
 
 
 class RadianceHeadsMixin:
@@ -67,16 +71,24 @@ class RadianceHeadsMixin:
 
     def dye_outputs(self, field_outputs: Dict[str, torch.Tensor], weights: torch.Tensor, coeffs: torch.Tensor,
                     background_color: BackgroundColor) -> Dict[str, torch.Tensor]:
-        """With dyes: the rendered dye amounts (for the penalty) and, in evaluation, the fluorescent image."""
+        """With dyes: the rendered dye amounts (for the penalty) and, in evaluation, the fluorescent image;
+        with a residual, its rendered size per ray (for its penalty)."""
+        outputs: Dict[str, torch.Tensor] = {}
+        if RESIDUAL_RGB in field_outputs and self.training:  # type: ignore[attr-defined]
+            rendered = torch.sum(weights[..., None] * field_outputs[RESIDUAL_RGB], dim=-3)  # [R, C, 3]
+            outputs[RESIDUAL_RGB] = rendered.abs().sum((-1, -2))
         if FLUORESCENCE_AMOUNTS not in field_outputs:
-            return {}
-        outputs = {DYE_AMOUNTS: torch.sum(weights * field_outputs[FLUORESCENCE_AMOUNTS], dim=-2)}
+            return outputs
+        outputs[DYE_AMOUNTS] = torch.sum(weights * field_outputs[FLUORESCENCE_AMOUNTS], dim=-2)
         if not self.training:  # type: ignore[attr-defined]
             fluorescent = render_primaries(field_outputs[FLUORESCENT_RGB], weights, background_color)
             outputs.update(self.fluorescence_outputs(fluorescent, coeffs))
         return outputs
 
-    def add_fluorescence_sparsity(self, outputs: Dict[str, torch.Tensor], loss_dict: Dict[str, torch.Tensor]) -> None:
-        """The L1 penalty on the rendered dye amounts: fluorescence lives in few places."""
+    def add_structured_penalties(self, outputs: Dict[str, torch.Tensor], loss_dict: Dict[str, torch.Tensor]) -> None:
+        """The L1 penalties of the structured heads: on the rendered dye amounts (fluorescence lives in few
+        places) and on the rendered residual (it takes over only where the structure fails)."""
         if DYE_AMOUNTS in outputs and self.config.fluorescence_sparsity_mult > 0:  # type: ignore[attr-defined]
             loss_dict["fluorescence_sparsity"] = self.config.fluorescence_sparsity_mult * outputs[DYE_AMOUNTS].sum(-1).mean()  # type: ignore[attr-defined]
+        if RESIDUAL_RGB in outputs and self.config.residual_penalty_mult > 0:  # type: ignore[attr-defined]
+            loss_dict["residual_penalty"] = self.config.residual_penalty_mult * outputs[RESIDUAL_RGB].mean()  # type: ignore[attr-defined]
