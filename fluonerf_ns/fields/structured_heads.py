@@ -45,6 +45,10 @@ FLUORESCENT_RGB = "fluorescent_rgb"
 """[R, S, C, 3] the fluorescent part of the radiance (the viewer's fluorescence view)."""
 RESIDUAL_RGB = "residual_rgb"
 """[R, S, C, 3] the per-primary residual (for its penalty)."""
+#: the residual MLP's output is scaled by this: Adam moves every weight by about the learning rate per
+#: step whatever its gradient, and at full scale the zero-started residual turned into noise everywhere
+#: (pumpkin, 500 iterations: 18.1 dB against 26.3 without it; at 0.1: 25.5 dB)
+RESIDUAL_OUTPUT_SCALE = 0.1
 
 
 def smooth_basis(num_functions: int, kind: str = "polynomial", low_nm: float = 360.0, high_nm: float = 760.0) -> np.ndarray:
@@ -176,7 +180,7 @@ class StructuredRadianceHeads(nn.Module):
         radiance = radiance + shine[:, :, None] * self.white[None]
         outputs: Dict[str, Tensor] = {}
         if self.residual is not None:
-            residual = self.residual(view).float().view(-1, self.num_primaries, 3)
+            residual = RESIDUAL_OUTPUT_SCALE * self.residual(view).float().view(-1, self.num_primaries, 3)
             radiance = radiance + residual
             outputs[RESIDUAL_RGB] = (residual * gain).view(*shape, self.num_primaries, 3)
         if self.num_dyes:
