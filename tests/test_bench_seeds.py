@@ -94,16 +94,16 @@ def test_findings_have_one_verdict_per_kind_of_heads_and_the_report_gives_mean_a
 ENV = dict(os.environ, CUDA_VISIBLE_DEVICES="", RAY_ADDRESS="")
 
 
-def test_a_two_seed_bench_stores_each_seed_and_reports_their_mean(tmp_path):
+def test_a_two_seed_bench_stores_each_seed_reports_their_mean_and_rescores(tmp_path):
     out = tmp_path / "bench"
-    command = [sys.executable, "-m", "fluonerf_ns.bench.cli", "--preset", "quick", "--scenes", "woodwork-display",
-               "--methods", "fluonerf-cpu", "fluonerf-wnerf-cpu", "--resolution", "12", "--train-views", "6", "--test-views", "1",
+    command = [sys.executable, "-m", "fluonerf_ns.bench.cli", "--preset", "heads", "--scenes", "woodwork-display",
+               "--methods", "fluonerf-structured-cpu", "fluonerf-wnerf-cpu", "--resolution", "12", "--train-views", "6", "--test-views", "1",
                "--iterations", "4", "--eval-fractions", "1.0", "--workers", "2", "--seeds", "2", "--no-plots", "--output-dir", str(out)]
     result = subprocess.run(command, capture_output=True, text=True, env=ENV, timeout=900)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     assert "4 of 4 runs on 2 scene task(s) (seeds 42, 43)" in result.stdout
     records = sorted(p.name for p in (out / "work" / "runs").glob("*.json"))
-    assert records == [f"woodwork-display__{name}__seed{s}.json" for name in ("fluonerf-cpu", "wnerf-cpu") for s in (42, 43)]
+    assert records == [f"woodwork-display__{name}__seed{s}.json" for name in ("structured-cpu", "wnerf-cpu") for s in (42, 43)]
     results = json.loads((out / "results.json").read_text())
     assert results["seeds"] == [42, 43]
     for key, run in results["runs"].items():
@@ -111,7 +111,25 @@ def test_a_two_seed_bench_stores_each_seed_and_reports_their_mean(tmp_path):
         assert per_seed[0] != per_seed[1]  # the seeds train differently
         assert run["curve"][-1]["summary"]["all"]["psnr"] == pytest.approx(sum(per_seed) / 2)
         assert run["curve"][-1]["spread_summary"]["all"]["psnr"] == pytest.approx(abs(per_seed[0] - per_seed[1]) / 2)
-    assert "± " in (out / "report.md").read_text()
+    # structured heads are also scored with each test light's spectrum rendered directly
+    structured = results["runs"]["woodwork-display/structured-cpu"]["curve"][-1]
+    assert set(structured["summary_direct_spectrum"]) == set(structured["summary"])
+    assert "summary_direct_spectrum" not in results["runs"]["woodwork-display/wnerf-cpu"]["curve"][-1]
+    report = (out / "report.md").read_text()
+    assert "± " in report and "each light's spectrum rendered directly" in report
     # resuming finds every seed's record and trains nothing
     again = subprocess.run(command + ["--resume"], capture_output=True, text=True, env=ENV, timeout=900)
-    assert again.returncode == 0 and "nothing to run" in again.stdout, again.stdout[-3000:]
+    assert again.returncode == 0 and "all 4 runs are stored" in again.stdout, again.stdout[-3000:]
+    # --rescore gives a record the rows it lacks from its checkpoint (a loaded checkpoint samples a little
+    # differently from the model in memory, 0.002 dB measured: hence 0.05 dB), and leaves the others alone
+    path = out / "work" / "runs" / "woodwork-display__structured-cpu__seed43.json"
+    record = json.loads(path.read_text())
+    direct = record["result"]["curve"][-1].pop("summary_direct_spectrum")
+    path.write_text(json.dumps(record))
+    rescored = subprocess.run(command + ["--rescore"], capture_output=True, text=True, env=ENV, timeout=900)
+    assert rescored.returncode == 0, rescored.stdout[-3000:] + rescored.stderr[-3000:]
+    assert "woodwork-display/structured-cpu (seed 43): added summary_direct_spectrum" in rescored.stdout
+    assert "rescored 4 stored runs, 1 gained rows" in rescored.stdout
+    again = json.loads(path.read_text())["result"]["curve"][-1]["summary_direct_spectrum"]
+    for light, metrics in direct.items():
+        assert again[light]["psnr"] == pytest.approx(metrics["psnr"], abs=0.05), light

@@ -193,3 +193,28 @@ def test_the_residual_is_penalised_on_both_backbones(tmp_path):
             sum(loss_dict.values()).backward()
             grad = pipe.model.field.structured_heads.residual.layers[-1].weight.grad
             assert grad is not None and torch.count_nonzero(grad) > 0
+
+
+def test_a_spectrum_rendered_directly_equals_its_composition_when_it_lies_in_the_primaries_span(tmp_path):
+    """render_spectrum_images lights the learned reflectance, specular and dyes with any spectrum; for a
+    combination of the primaries that is, by linearity, the composition of the primary images."""
+    from fluonerf_ns.method_configs.fluonerf_configs import fluonerf_vanilla_config
+
+    root = write_tiny_dataset(tmp_path / "scene")
+    pipes = [make_pipeline(root, head_type="structured", num_dyes=2),
+             make_pipeline(root, fluonerf_vanilla_config, head_type="structured", num_coarse_samples=8, num_importance_samples=8)]
+    for pipe in pipes:
+        model = pipe.model.eval()
+        camera = pipe.datamanager.eval_dataset.cameras[0:1]
+        primaries = np.asarray(model.primary_spectra, np.float64)
+        coeffs = np.array([[0.3, 1.2, 0.7], [1.0, -0.4, 0.2], [0.0, 0.0, 2.0], [0.5, 0.5, 0.5]])  # 4 lights: two evaluations
+        direct = model.render_spectrum_images(camera, coeffs @ primaries)
+        stack = model.render_primary_images(camera)
+        assert direct.shape == (4, *stack.shape[1:])
+        for index, c in enumerate(coeffs):
+            composed = compose(stack.permute(1, 2, 0, 3), torch.tensor(c, dtype=torch.float32))
+            torch.testing.assert_close(direct[index], composed, rtol=1e-4, atol=1e-6)
+        # the heads are lit by their primaries again afterwards
+        torch.testing.assert_close(model.render_primary_images(camera), stack)
+    with pytest.raises(ValueError, match=r"needs structured heads .* this model has head_type='free'"):
+        make_pipeline(root).model.render_spectrum_images(camera, primaries)

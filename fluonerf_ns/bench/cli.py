@@ -85,6 +85,10 @@ class Bench:
     """Write the PNG figures."""
     report_only: bool = False
     """Only rebuild tables and figures from OUTPUT_DIR/results.json."""
+    rescore: bool = False
+    """Train nothing: add to every stored run of the selection the evaluation rows it lacks (rows the
+    evaluation gained since it was trained, e.g. structured heads' direct spectrum renders), from its
+    final checkpoint, then rebuild the report."""
 
     def build_preset(self) -> Preset:
         preset = get_preset(self.preset)
@@ -136,13 +140,17 @@ class Bench:
 
         out.mkdir(parents=True, exist_ok=True)
         (out / "work").mkdir(exist_ok=True)
-        if not self.resume:
+        if self.rescore and self.regenerate:
+            raise SystemExit("fluonerf-bench: --rescore reads the stored runs of the data sets they were trained on; drop --regenerate")
+        if not self.resume and not self.rescore:
             scheduler.clear_records(out)
         if self.regenerate:  # here, once: every seed's task of a scene then generates it under one lock
             for spec in preset.scenes:
                 shutil.rmtree(out / "data" / spec.key, ignore_errors=True)
         (out / "work" / "plan.json").write_text(json.dumps(scheduler.plan_json(preset, out, self.regenerate, seeds), indent=1))
-        work = scheduler.missing_work(preset, out, seeds)
+        if self.rescore:
+            self._rescore(preset, out, seeds)
+        work = {} if self.rescore else scheduler.missing_work(preset, out, seeds)
         todo = sum(len(runs) for runs, _ in work.values())
         total = len(preset.runs) * len(seeds)
         load_start = _load()
@@ -197,6 +205,22 @@ class Bench:
         if failures:
             raise SystemExit(f"fluonerf-bench: {len(failures)} failure(s) (see above); the report covers the runs that finished; "
                              "--resume retries only the missing runs")
+
+
+    @staticmethod
+    def _rescore(preset: Preset, out: Path, seeds: List[int]) -> None:
+        from rich.progress import track
+
+        from fluonerf_ns.bench.worker import read_run_record, rescore_run
+
+        stored = [(run, seed) for run in preset.runs for seed in seeds if read_run_record(out, preset, run, seed) is not None]
+        added = 0
+        for run, seed in track(stored, description=f"fluonerf-bench: rescoring {len(stored)} stored runs"):
+            rows = rescore_run(out, preset, run, seed)
+            added += bool(rows)
+            if rows:
+                print(f"fluonerf-bench: {run.key} (seed {seed}): added {', '.join(rows)}", flush=True)
+        print(f"fluonerf-bench: rescored {len(stored)} stored runs, {added} gained rows", flush=True)
 
 
 def _write_atomic(path: Path, text: str) -> None:

@@ -43,10 +43,13 @@ def evaluate_run(pipeline, data_dir: Path, keep_views: Sequence[str] = (), extra
     primaries (``summary_<name>``), e.g. the paper's point-wise spectral least squares or the former
     non-negative coefficients. Test lights are otherwise composed with the coefficients the dataparser
     gave them (the data set's ``light_fit``: response-aware, signed with a non-negative composed light,
-    by default). Models without primary spectra (W-NeRF) get no extra fit.
+    by default). Models without primary spectra (W-NeRF) get no extra fit. Models with structured heads
+    are also rendered directly under each test light's spectrum (``summary_direct_spectrum``).
     """
     alternative = _alternative_coefficients(pipeline.model, Path(data_dir), extra_fits)
-    return evaluate_pipeline(pipeline, data_dir, progress=False, keep_views=keep_views, alternative_coeffs=alternative)
+    # structured heads can also render each test light's spectrum itself, with no fit (summary_direct_spectrum)
+    spectra = test_light_spectra(Path(data_dir)) if getattr(pipeline.model.config, "head_type", "free") == "structured" else None
+    return evaluate_pipeline(pipeline, data_dir, progress=False, keep_views=keep_views, alternative_coeffs=alternative, light_spectra=spectra)
 
 
 def _alternative_coefficients(model, data_dir: Path, metrics: Sequence[str]) -> Dict[str, Dict[str, np.ndarray]]:

@@ -133,7 +133,7 @@ def markdown_report(results: Dict, findings: List[Dict], title: str) -> str:
             "mean CIEDE2000, and training time (wall / CPU). Test lights are composed with the response-aware fit "
             "(the data sets' default: signed, non-negative composed light); rows 'by <fit> fit' compose the same renders with "
             "another fit (bench.evaluation.EXTRA_FITS): the paper's eq. 4 (spectral), the former non-negative coefficients, "
-            "signed fits damped by Tikhonov τ.",
+            "signed fits damped by Tikhonov τ; for structured heads also each light's spectrum rendered directly, with no fit.",
             "",
             "| row | " + " | ".join(lights) + " | all | fluor. | edges | non-edges | ΔE00 | iters | seeds | train s (wall/CPU) |",
             "|---" * (len(lights) + 9) + "|",
@@ -154,8 +154,9 @@ def markdown_report(results: Dict, findings: List[Dict], title: str) -> str:
             if not summary or all(abs(summary[l]["psnr"] - point["summary"][l]["psnr"]) < 0.01 for l in summary if np.isfinite(summary[l]["psnr"])):
                 continue  # this fit gives the same lights (e.g. display lights, exact combinations)
             overall = summary["all"]
+            how = "each light's spectrum rendered directly" if fit == "direct_spectrum" else f"test lights by {fit} fit"
             lines.append(
-                f"| {run['name']}, test lights by {fit} fit | " + " | ".join(_num(summary[l]["psnr"]) for l in lights)
+                f"| {run['name']}, {how} | " + " | ".join(_num(summary[l]["psnr"]) for l in lights)
                 + f" | **{_num(overall['psnr'])}** | {_num(overall.get('psnr_fluorescent'))} | {_num(overall.get('psnr_edges'))} | "
                 f"{_num(overall.get('psnr_nonedges'))} | {_num(overall.get('delta_e2000'))} | {point['step']} | {seed_count(run)} | |"
             )

@@ -20,7 +20,7 @@ import os
 import time
 import traceback
 from pathlib import Path
-from typing import Dict, List, Optional
+from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 import torch
@@ -99,14 +99,43 @@ def run_record_path(output_dir: Path, run_key: str, seed: int) -> Path:
     return Path(output_dir) / "work" / "runs" / f"{run_key.replace('/', '__')}__seed{seed}.json"
 
 
-def read_run_record(output_dir: Path, preset: Preset, spec: RunSpec, seed: int) -> Optional[Dict]:
-    """The stored record of run ``spec`` at ``seed``, if made with today's settings; also read from the
-    one-seed layout of earlier versions (``<scene>__<run>.json``, whose fingerprint names its seed)."""
+def stored_run_record(output_dir: Path, preset: Preset, spec: RunSpec, seed: int) -> Optional[Tuple[Path, Dict]]:
+    """Where the record of run ``spec`` at ``seed`` is and the record, if made with today's settings; also
+    read from the one-seed layout of earlier versions (``<scene>__<run>.json``, whose fingerprint names its seed)."""
     fingerprint = run_fingerprint(preset, spec, seed)
-    record = read_record(run_record_path(output_dir, spec.key, seed), fingerprint)
-    if record is None:
-        record = read_record(Path(output_dir) / "work" / "runs" / (spec.key.replace("/", "__") + ".json"), fingerprint)
-    return record
+    for path in (run_record_path(output_dir, spec.key, seed), Path(output_dir) / "work" / "runs" / (spec.key.replace("/", "__") + ".json")):
+        record = read_record(path, fingerprint)
+        if record is not None:
+            return path, record
+    return None
+
+
+def read_run_record(output_dir: Path, preset: Preset, spec: RunSpec, seed: int) -> Optional[Dict]:
+    """The stored record of run ``spec`` at ``seed`` (``stored_run_record``), or None."""
+    stored = stored_run_record(output_dir, preset, spec, seed)
+    return stored[1] if stored else None
+
+
+def rescore_run(output_dir: Path, preset: Preset, spec: RunSpec, seed: int) -> List[str]:
+    """Add to a stored run's final evaluation the rows today's evaluation makes and its record lacks (e.g.
+    ``summary_direct_spectrum``), from its final checkpoint; the rows it has stay as they are. Returns
+    the rows added."""
+    from nerfstudio.utils.eval_utils import eval_setup
+
+    stored = stored_run_record(output_dir, preset, spec, seed)
+    if stored is None:
+        return []
+    path, record = stored
+    with contextlib.redirect_stdout(open(os.devnull, "w")):
+        _, pipeline, _, _ = eval_setup(Path(record["result"]["checkpoint_config"]), test_mode="test")
+    evaluated = evaluation.evaluate_run(pipeline, Path(output_dir) / "data" / spec.scene)
+    point = record["result"]["curve"][-1]
+    added = [key for key in evaluated if key.startswith("summary_") and key not in point]
+    for key in added:
+        point[key] = evaluated[key]
+    if added:
+        write_json_atomic(path, record)
+    return added
 
 
 def scene_record_path(output_dir: Path, scene_key: str) -> Path:

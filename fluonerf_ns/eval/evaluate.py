@@ -25,6 +25,10 @@ def _frames_by_file(data_dir: Path):
     return {str((data_dir / f.file_path).resolve()): f for f in test_frames(data_dir)}
 
 
+#: the ``summary_<name>`` of frames rendered directly under their light's spectrum (structured heads)
+DIRECT_SPECTRUM = "direct_spectrum"
+
+
 @torch.no_grad()
 def evaluate_pipeline(
     pipeline,
@@ -32,6 +36,7 @@ def evaluate_pipeline(
     progress: bool = True,
     keep_views: Sequence[str] = (),
     alternative_coeffs: Optional[Dict[str, Dict[str, np.ndarray]]] = None,
+    light_spectra: Optional[Dict[str, np.ndarray]] = None,
 ) -> Dict:
     """Render every test frame (primaries once per view, composed per light) and score it
     (``frame_metrics``: masked per-light metrics and where the error sits).
@@ -39,7 +44,8 @@ def evaluate_pipeline(
     The pipeline's eval dataset must be the data set's test split (``test_mode='test'``). Test lights
     are composed with the coefficients the dataparser gave them; ``alternative_coeffs``
     ``{name: {light: coefficients}}`` adds, per name, the same frames composed with other coefficients
-    (``summary_<name>``). Returns ``{"per_frame": [...], "summary": {light: metrics}, "summary_<name>":
+    (``summary_<name>``). ``light_spectra`` ``{light: spectrum}`` (structured heads only) adds the frames
+    rendered directly under each light's spectrum, with no fit (``summary_direct_spectrum``). Returns ``{"per_frame": [...], "summary": {light: metrics}, "summary_<name>":
     ..., "predictions": {(view, light): image}}`` with predictions kept only for ``keep_views``.
     """
     data_dir = Path(data_dir)
@@ -55,6 +61,10 @@ def evaluate_pipeline(
     stacks: Dict[str, torch.Tensor] = {}
     rows: List[Dict] = []
     alternative_rows: Dict[str, List[Dict]] = {name: [] for name in alternative}
+    spectra = light_spectra or {}
+    direct: Dict[str, Dict[str, torch.Tensor]] = {}
+    if spectra:
+        alternative_rows[DIRECT_SPECTRUM] = []
     predictions: Dict[Tuple[str, str], np.ndarray] = {}
 
     def score(frame, stack: torch.Tensor, coeffs: torch.Tensor, gt, masks) -> Tuple[np.ndarray, Dict]:
@@ -76,6 +86,12 @@ def evaluate_pipeline(
             if frame.light_name in coeffs_by_light:
                 coeffs = torch.as_tensor(coeffs_by_light[frame.light_name], dtype=torch.float32)
                 alternative_rows[name].append(score(frame, stacks[frame.view_id], coeffs, gt, masks)[1])
+        if frame.light_name in spectra:
+            if frame.view_id not in direct:  # every light of the view at once, C per field evaluation
+                images = model.render_spectrum_images(cameras[index : index + 1], np.stack(list(spectra.values())))
+                direct[frame.view_id] = dict(zip(spectra, images))
+            one = direct[frame.view_id][frame.light_name][None]  # [1, H, W, 3], composed with coefficient 1
+            alternative_rows[DIRECT_SPECTRUM].append(score(frame, one, torch.ones(1), gt, masks)[1])
         if frame.view_id in keep_views:
             predictions[(frame.view_id, frame.light_name)] = predicted.astype(np.float32)
     if was_training:

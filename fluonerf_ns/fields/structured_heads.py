@@ -27,8 +27,9 @@ overall channel scale. The output has the free heads' form: radiance [R, S, C, 3
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
-from typing import Dict
+from typing import Dict, Iterator
 
 import numpy as np
 import torch
@@ -89,6 +90,8 @@ class PrimaryResponses:
     """[C, N] the primaries at their coefficient scale, normalised as ``camera_light``."""
     camera: np.ndarray
     """[3, N] the camera's sensitivities (largest value 1)."""
+    normalisation: float = 1.0
+    """What ``camera_light`` and ``light`` were divided by (a white reflector's largest response)."""
 
     @classmethod
     def from_spectra(cls, primary_spectra: np.ndarray, sensitivities: np.ndarray, coeff_scale: np.ndarray) -> "PrimaryResponses":
@@ -98,7 +101,13 @@ class PrimaryResponses:
         white = camera_light.sum(axis=-1).max()
         if not np.isfinite(white) or white <= 0:
             raise ValueError("the camera sees none of the primaries' light: the structured head needs primaries the camera responds to")
-        return cls(camera_light / white, light / white, sensitivities)
+        return cls(camera_light / white, light / white, sensitivities, float(white))
+
+    def for_lights(self, light_spectra: np.ndarray) -> "PrimaryResponses":
+        """The same camera and normalisation with other lights [K, N] (each at its coefficient scale) as the primaries."""
+        light = np.asarray(light_spectra, np.float64)
+        camera_light = self.camera[None, :, :] * light[:, None, :] * WAVELENGTH_STEP_NM
+        return PrimaryResponses(camera_light / self.normalisation, light / self.normalisation, self.camera, self.normalisation)
 
 
 class StructuredRadianceHeads(nn.Module):
@@ -139,6 +148,7 @@ class StructuredRadianceHeads(nn.Module):
         self.register_buffer("white", camera_light.sum(-1), persistent=False)  # [C, 3]
         self.register_buffer("light", torch.tensor(responses.light, dtype=torch.float32), persistent=False)  # [C, N]
         self.register_buffer("camera", torch.tensor(responses.camera, dtype=torch.float32), persistent=False)  # [3, N]
+        self.responses = responses
         self.log_gain = nn.Parameter(torch.zeros(3))
         outputs = basis_size + num_dyes
         self.diffuse = MLP(in_dim=geo_dim, num_layers=num_layers, layer_width=layer_width, out_dim=outputs,
@@ -160,6 +170,25 @@ class StructuredRadianceHeads(nn.Module):
                 nn.init.zeros_(last.weight)
                 nn.init.zeros_(last.bias)
         self.softplus = nn.Softplus()
+
+    def _set_lights(self, responses: PrimaryResponses) -> None:
+        device = self.camera_light.device
+        self.camera_light = torch.tensor(responses.camera_light, dtype=torch.float32, device=device)
+        self.white = self.camera_light.sum(-1)
+        self.light = torch.tensor(responses.light, dtype=torch.float32, device=device)
+
+    @contextlib.contextmanager
+    def lit_by(self, light_spectra: np.ndarray) -> Iterator[None]:
+        """Within this block the heads' C 'primaries' are ``light_spectra`` [C, N] (each at its coefficient
+        scale): the radiance under any spectrum, from the learned reflectance, specular and dyes, with no
+        fit onto the primaries. Only the lights change; every learned quantity stays."""
+        if np.shape(light_spectra) != tuple(self.light.shape):
+            raise ValueError(f"lit_by: {self.light.shape[0]} spectra of {self.light.shape[1]} samples expected, got {np.shape(light_spectra)}")
+        try:
+            self._set_lights(self.responses.for_lights(light_spectra))
+            yield
+        finally:
+            self._set_lights(self.responses)
 
     def dye_spectra(self) -> Dict[str, Tensor]:
         """The dyes' absorption and emission spectra [J, N] (non-negative), for plots."""

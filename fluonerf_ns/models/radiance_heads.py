@@ -8,13 +8,20 @@ term and its sparsity penalty.
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
-from typing import Dict, Literal, Optional
+from typing import Dict, List, Literal, Optional
 
 import numpy as np
 import torch
 
-from fluonerf_ns.fields.structured_heads import FLUORESCENCE_AMOUNTS, FLUORESCENT_RGB, RESIDUAL_RGB, PrimaryResponses
+from fluonerf_ns.fields.structured_heads import (
+    FLUORESCENCE_AMOUNTS,
+    FLUORESCENT_RGB,
+    RESIDUAL_RGB,
+    PrimaryResponses,
+    StructuredRadianceHeads,
+)
 from fluonerf_ns.lights.compose import compose
 from fluonerf_ns.lights.errors import FluoNeRFDataError
 from fluonerf_ns.lights.names import DYE_AMOUNTS, FLUORESCENCE, FLUORESCENCE_LINEAR, FLUORESCENT_STACK
@@ -59,6 +66,37 @@ class RadianceHeadsMixin:
         return PrimaryResponses.from_spectra(
             np.asarray(self.primary_spectra, np.float64), camera_sensitivities(camera), self.coeff_scale.cpu().numpy()  # type: ignore[attr-defined]
         )
+
+    def structured_heads_modules(self) -> List[StructuredRadianceHeads]:
+        """The model's structured heads (the vanilla backbone has two: coarse and fine)."""
+        return [m for m in self.modules() if isinstance(m, StructuredRadianceHeads)]  # type: ignore[attr-defined]
+
+    @torch.no_grad()
+    def render_spectrum_images(self, camera, spectra: np.ndarray) -> torch.Tensor:
+        """Linear images of one camera under each light spectrum [K, N] (the data set's units, on the
+        spectral grid), [K, H, W, 3], rendered from the learned reflectance, specular term and dyes:
+        no fit onto the primaries, so lights outside their span are not approximated. Structured
+        heads only (free heads know nothing but their primaries). C spectra per field evaluation."""
+        heads = self.structured_heads_modules()
+        if not heads:
+            raise ValueError(
+                f"rendering a light's spectrum directly needs structured heads (head_type='structured'); this model has "
+                f"head_type={self.config.head_type!r}: compose its primaries with the light's fitted coefficients instead"  # type: ignore[attr-defined]
+            )
+        spectra = np.atleast_2d(np.asarray(spectra, np.float64))
+        count = self.num_primaries  # type: ignore[attr-defined]
+        scale = self.coeff_scale.cpu().numpy().astype(np.float64)  # type: ignore[attr-defined]
+        images = []
+        for start in range(0, len(spectra), count):
+            chunk = spectra[start : start + count]
+            padded = np.zeros((count, spectra.shape[1]))
+            padded[: len(chunk)] = chunk
+            # each head renders at its primary's coefficient scale, which the lighting divides out again
+            with contextlib.ExitStack() as stack:
+                for module in heads:
+                    stack.enter_context(module.lit_by(padded * scale[:, None]))
+                images.append(self.render_primary_images(camera)[: len(chunk)])  # type: ignore[attr-defined]
+        return torch.cat(images, dim=0)
 
     def fluorescence_outputs(self, fluorescent_primaries: torch.Tensor, coeffs: torch.Tensor) -> Dict[str, torch.Tensor]:
         """The learned fluorescent part of the image under the rays' light (linear and displayed)."""
