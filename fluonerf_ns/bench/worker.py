@@ -127,8 +127,9 @@ def rescore_run(output_dir: Path, preset: Preset, spec: RunSpec, seed: int) -> L
         return []
     path, record = stored
     with contextlib.redirect_stdout(open(os.devnull, "w")):
-        _, pipeline, _, _ = eval_setup(Path(record["result"]["checkpoint_config"]), test_mode="test")
-    evaluated = evaluation.evaluate_run(pipeline, Path(output_dir) / "data" / spec.scene)
+        config, pipeline, _, _ = eval_setup(Path(record["result"]["checkpoint_config"]), test_mode="test")
+    data = Path(config.pipeline.datamanager.data)  # the data set it was trained on (a record may come from another bench)
+    evaluated = evaluation.evaluate_run(pipeline, data.parent if data.suffix == ".json" else data)
     point = record["result"]["curve"][-1]
     added = [key for key in evaluated if key.startswith("summary_") and key not in point]
     for key in added:
