@@ -40,8 +40,8 @@ class RadianceHeadsConfig:
     """Structured heads: Legendre polynomials over 360-760 nm, or a constant plus Gaussian bumps."""
     num_dyes: int = 4
     """Structured heads: scene-wide fluorescent dyes with learned absorption and emission spectra (0: reflectance only, the wavelength-preserving model of NeRD-like relighting)."""
-    fluorescence_sparsity_mult: float = 1e-3
-    """Structured heads: weight of the L1 penalty on the rendered dye amounts (fluorescence lives in few places)."""
+    fluorescence_sparsity_mult: float = 1e-4
+    """Structured heads: weight of the L1 penalty on the rendered dye amounts (fluorescence lives in few places; 1e-3 suppressed it where it covers most of the image, docs/structured_heads.md)."""
     structured_residual: bool = False
     """Structured heads: add a per-primary residual (signed, from 0) for what the structure cannot explain: primaries from different directions, inter-reflection."""
     residual_penalty_mult: float = 1e-2
