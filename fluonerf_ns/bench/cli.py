@@ -1,7 +1,7 @@
 """fluonerf-bench: run methods on generated scenes at fixed iteration budgets and test the paper's findings.
 
     fluonerf-bench --preset quick --output-dir outputs/bench-quick      # ~10 min on 2 CPU cores
-    fluonerf-bench --preset default --output-dir outputs/bench           # ~1.5 h on 2 CPU cores
+    fluonerf-bench --preset default --output-dir outputs/bench           # ~55 min on 2 CPU cores
     fluonerf-bench --preset default --seeds 3 --output-dir outputs/bench # mean ± spread of 3 seeds
     fluonerf-bench --preset gpu --output-dir outputs/bench-gpu           # one GPU
     fluonerf-bench --preset quick --methods fluonerf-cpu fluonerf-wnerf-cpu --scenes pumpkin-display

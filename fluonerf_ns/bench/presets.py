@@ -192,13 +192,13 @@ def default() -> Preset:
     return Preset(
         "default",
         "32 px scenes of 60 training images (light stage: 144, 12 per LED), 2000 iterations of the CPU configs "
-        "at 256 rays (vanilla: 100), free and structured heads; ~1.5 h per seed on 2 free cores",
+        "at 256 rays (vanilla: 100), free and structured heads; ~100 CPU-minutes per seed, ~55 min on 2 free cores",
         scenes,
         runs,
         rays_per_batch=256,
         eval_fractions=(0.1, 0.25, 0.5, 1.0),
         slices=20,
-        expected_minutes="90 per seed",
+        expected_minutes="55 per seed",
     )
 
 
@@ -255,9 +255,9 @@ def heads() -> Preset:
         base,
         name="heads",
         description="the default preset's scenes and budget: free vs structured (with and without the residual) vs "
-        "reflectance-only heads vs W-NeRF; ~1 h 15 min per seed on 2 free cores",
+        "reflectance-only heads vs W-NeRF; ~75 CPU-minutes per seed, ~40 min on 2 free cores",
         runs=runs,
-        expected_minutes="75 per seed",
+        expected_minutes="40 per seed",
     )
 
 
