@@ -9,6 +9,7 @@ from typing import Any, List, Mapping, Optional, Tuple
 import numpy as np
 
 from fluonerf_ns.lights.errors import FluoNeRFDataError, where
+from fluonerf_ns.spectra.camera import DEFAULT_CAMERA, camera_sensitivities
 from fluonerf_ns.spectra.fitting import LightFit, LightFitConfig, fit_light
 from fluonerf_ns.spectra.grid import WAVELENGTHS_NM
 from fluonerf_ns.spectra.lights import read_spectra_csv
@@ -41,9 +42,13 @@ class LightContext:
         return len(self.primary_names)
 
     @property
-    def camera(self) -> Optional[str]:
-        """The camera model of the fit (None: colour-science's default one)."""
-        return getattr(self.fit_config, "camera", None)
+    def camera(self) -> str:
+        """The camera model of the fit (colour-science's default one when there is no fit)."""
+        return getattr(self.fit_config, "camera", DEFAULT_CAMERA)
+
+    def camera_sensitivities(self) -> np.ndarray:
+        """[3, N] the spectral sensitivities of ``camera`` on the project grid."""
+        return camera_sensitivities(self.camera)
 
     @property
     def reference_coeffs(self) -> np.ndarray:

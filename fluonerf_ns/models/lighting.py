@@ -103,14 +103,13 @@ class LightingMixin:
         relight_tensor = torch.tensor([relight[n] for n in self.relight_names], dtype=torch.float32)
         self.register_buffer("relight_coeffs", relight_tensor.reshape(len(self.relight_names), num_primaries))  # type: ignore
         self._return_primary_stack = False
-        from fluonerf_ns.spectra.camera import DEFAULT_CAMERA
         from fluonerf_ns.spectra.display_transform import DisplayTransform
 
         self.display_transform = DisplayTransform(
             getattr(self.config, "display_transform", None),  # type: ignore[attr-defined]
             self.primary_spectra,
             info["viewing_coeffs"],
-            getattr(self.light_fit_config, "camera", DEFAULT_CAMERA),
+            self.light_context.camera,
         )
         self.lpips = None
         if self.config.compute_lpips and lpips_weights_present():  # type: ignore[attr-defined]

@@ -60,11 +60,10 @@ class RadianceHeadsMixin:
                 "--pipeline.model.head-type structured renders each point's reflectance through the primaries' spectra: "
                 "the data set gives no 'primary_spectra' (add them, or keep head-type free)"
             )
-        from fluonerf_ns.spectra.camera import DEFAULT_CAMERA, camera_sensitivities
-
-        camera = self.light_context.camera or DEFAULT_CAMERA  # type: ignore[attr-defined]
         return PrimaryResponses.from_spectra(
-            np.asarray(self.primary_spectra, np.float64), camera_sensitivities(camera), self.coeff_scale.cpu().numpy()  # type: ignore[attr-defined]
+            np.asarray(self.primary_spectra, np.float64),  # type: ignore[attr-defined]
+            self.light_context.camera_sensitivities(),  # type: ignore[attr-defined]
+            self.coeff_scale.cpu().numpy(),  # type: ignore[attr-defined]
         )
 
     def structured_heads_modules(self) -> List[StructuredRadianceHeads]:

@@ -51,7 +51,7 @@ from fluonerf_ns.viewer.views import (
     LazyOutputs,
     once,
 )
-from fluonerf_ns.spectra.camera import DEFAULT_CAMERA, camera_response, camera_sensitivities
+from fluonerf_ns.spectra.camera import camera_response
 from fluonerf_ns.spectra.fitting import LightFit, LightFitConfig
 from fluonerf_ns.spectra.grid import WAVELENGTHS_NM
 from fluonerf_ns.spectra.lights import illuminant_names
@@ -162,12 +162,9 @@ class Relighter:
         # radiant power of each primary (sum over the grid); unit power without spectra
         self.primary_power = primary_powers(self.spectra, self.num_primaries)
         self.white_power = light_power(self.white, SAME_POWER, self.spectra)
-        # camera RGB of a white reflector under each primary, [C, 3]
-        self.white_reflector = None
-        if self.spectra is not None:
-            sensitivities = camera_sensitivities(getattr(self.fit_config, "camera", DEFAULT_CAMERA))
-            self.white_reflector = camera_response(self.spectra, sensitivities)
         self.context = LightContext(tuple(self.primary_names), self.spectra, self.fit_config, self.white)
+        # camera RGB of a white reflector under each primary, [C, 3]
+        self.white_reflector = None if self.spectra is None else camera_response(self.spectra, self.context.camera_sensitivities())
         self.presets: Dict[str, Preset] = self._make_presets()
 
     @classmethod
