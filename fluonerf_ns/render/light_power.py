@@ -17,19 +17,9 @@ Normalization = PowerNormalization
 """How a light is scaled to the viewing light's power: none, radiant (the viewer's "same power"), sum or white."""
 
 
-def _camera(context: LightContext):
-    return getattr(context.fit_config, "camera", None)
-
-
-def _reference(context: LightContext) -> np.ndarray:
-    if context.viewing_coeffs is not None:
-        return np.asarray(context.viewing_coeffs, np.float64)
-    return np.full(context.num_primaries, 1.0 / context.num_primaries)
-
-
 def white_response(coeffs: np.ndarray, context: LightContext) -> float:
     """Summed camera response (R+G+B) of a white reflector under the light ``coeffs`` of the primaries."""
-    return _white_response(coeffs, context.primary_spectra, _camera(context))
+    return _white_response(coeffs, context.primary_spectra, context.camera)
 
 
 def normalize(coeffs: np.ndarray, mode: Normalization, context: LightContext) -> np.ndarray:
@@ -37,6 +27,6 @@ def normalize(coeffs: np.ndarray, mode: Normalization, context: LightContext) ->
     if mode == "white" and context.primary_spectra is None:
         raise LightSpecError("--light-normalization white needs the model's primary spectra; use 'radiant' or 'sum'")
     try:
-        return same_power(coeffs, _reference(context), context.primary_spectra, mode, _camera(context))
+        return same_power(coeffs, context.reference_coeffs, context.primary_spectra, mode, context.camera)
     except PowerNormalizationError as error:
         raise LightSpecError(f"--light-normalization: {error}") from None
