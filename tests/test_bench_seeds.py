@@ -120,6 +120,10 @@ def test_a_two_seed_bench_stores_each_seed_reports_their_mean_and_rescores(tmp_p
     # resuming finds every seed's record and trains nothing
     again = subprocess.run(command + ["--resume"], capture_output=True, text=True, env=ENV, timeout=900)
     assert again.returncode == 0 and "all 4 runs are stored" in again.stdout, again.stdout[-3000:]
+    # --collect-only reports what is stored and trains nothing, here with a third seed that has no runs
+    collected = subprocess.run(command + ["--collect-only", "--seeds", "3"], capture_output=True, text=True, env=ENV, timeout=900)
+    assert collected.returncode == 0 and "trained nothing; 4 of 6 runs are stored" in collected.stdout, collected.stdout[-3000:]
+    assert json.loads((out / "results.json").read_text())["runs"]["woodwork-display/wnerf-cpu"]["seeds"] == [42, 43]
     # --rescore gives a record the rows it lacks from its checkpoint (a loaded checkpoint samples a little
     # differently from the model in memory, 0.002 dB measured: hence 0.05 dB), and leaves the others alone
     path = out / "work" / "runs" / "woodwork-display__structured-cpu__seed43.json"

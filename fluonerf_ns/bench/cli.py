@@ -6,6 +6,7 @@
     fluonerf-bench --preset gpu --output-dir outputs/bench-gpu           # one GPU
     fluonerf-bench --preset quick --methods fluonerf-cpu fluonerf-wnerf-cpu --scenes pumpkin-display
     fluonerf-bench --report-only --output-dir outputs/bench-quick        # redo tables and figures
+    fluonerf-bench --preset default --seeds 3 --collect-only --output-dir outputs/bench  # report the stored runs, train nothing
     fluonerf-bench --preset default --output-dir outputs/bench --resume  # after a kill: train only what is missing
     fluonerf-bench --preset gpu --ray-address ray://head:10001 ...      # on an existing Ray cluster
 
@@ -85,6 +86,9 @@ class Bench:
     """Write the PNG figures."""
     report_only: bool = False
     """Only rebuild tables and figures from OUTPUT_DIR/results.json."""
+    collect_only: bool = False
+    """Train nothing: merge the stored records of the selection (every seed of --seeds) into results.json,
+    the tables and the figures (runs without a record are left out)."""
     rescore: bool = False
     """Train nothing: add to every stored run of the selection the evaluation rows it lacks (rows the
     evaluation gained since it was trained, e.g. structured heads' direct spectrum renders), from its
@@ -140,9 +144,10 @@ class Bench:
 
         out.mkdir(parents=True, exist_ok=True)
         (out / "work").mkdir(exist_ok=True)
-        if self.rescore and self.regenerate:
-            raise SystemExit("fluonerf-bench: --rescore reads the stored runs of the data sets they were trained on; drop --regenerate")
-        if not self.resume and not self.rescore:
+        train = not (self.rescore or self.collect_only)
+        if not train and self.regenerate:
+            raise SystemExit("fluonerf-bench: --rescore and --collect-only read the stored runs of the data sets they were trained on; drop --regenerate")
+        if not self.resume and train:
             scheduler.clear_records(out)
         if self.regenerate:  # here, once: every seed's task of a scene then generates it under one lock
             for spec in preset.scenes:
@@ -150,7 +155,7 @@ class Bench:
         (out / "work" / "plan.json").write_text(json.dumps(scheduler.plan_json(preset, out, self.regenerate, seeds), indent=1))
         if self.rescore:
             self._rescore(preset, out, seeds)
-        work = {} if self.rescore else scheduler.missing_work(preset, out, seeds)
+        work = scheduler.missing_work(preset, out, seeds) if train else {}
         todo = sum(len(runs) for runs, _ in work.values())
         total = len(preset.runs) * len(seeds)
         load_start = _load()
@@ -172,9 +177,12 @@ class Bench:
                     failures = scheduler.run_in_process(preset, out, work, False)
             finally:
                 ray.shutdown()
-        else:
+        elif train:
             print(f"fluonerf-bench {preset.name}: all {total} runs are stored in {out}, nothing to run", flush=True)
         merged = scheduler.collect(preset, out, seeds)
+        if not train:
+            stored = sum(len(run.get("seeds", [])) for run in merged["runs"].values())
+            print(f"fluonerf-bench {preset.name}: trained nothing; {stored} of {total} runs are stored", flush=True)
         merged["meta"] = {
             "preset": preset.name,
             "description": preset.description,
