@@ -33,6 +33,7 @@ def test_aggregate_gives_the_mean_and_half_range_of_every_metric():
     assert point["summary"]["PB"]["psnr_fluorescent"] == pytest.approx((28.0 + 25.0 + 26.0) / 3)
     assert point["spread_summary"]["all"]["psnr_fluorescent"] == pytest.approx(1.5)
     assert point["train_wall_s"] == pytest.approx(20.0)
+    assert point["step"] == 10 and isinstance(point["step"], int)  # not averaged into a float
     assert point["summary"]["W"]["psnr"] == float("inf")  # an exact light stays exact
     assert point["per_seed"]["44"]["psnr"] == 33.5
     assert "per_frame" not in run

@@ -21,7 +21,8 @@ import numpy as np
 #: the smallest gap a verdict counts (dB); below it two rows are tied even when both spreads are 0
 TIE_DB = 0.1
 
-_CLOCKS = ("train_wall_s", "train_cpu_s", "eval_wall_s", "step", "fraction")
+#: averaged over the seeds (step and fraction are the same at every seed and stay as they are)
+_CLOCKS = ("train_wall_s", "train_cpu_s", "eval_wall_s")
 
 
 def _mean_spread(values: Sequence[float]):
