@@ -74,8 +74,6 @@ class FluoNeRFField(NerfactoField):
         del self.mlp_head
         self.structured_heads: Optional[StructuredRadianceHeads] = None
         if responses is not None:
-            if responses.camera_light.shape[0] != num_primaries:
-                raise ValueError(f"responses are for {responses.camera_light.shape[0]} primaries, the field has {num_primaries}")
             self.structured_heads = StructuredRadianceHeads(
                 responses,
                 geo_dim=self.geo_feat_dim,
@@ -86,6 +84,7 @@ class FluoNeRFField(NerfactoField):
                 basis_kind=reflectance_basis,
                 num_dyes=num_dyes,
                 residual=structured_residual,
+                num_primaries=num_primaries,
                 implementation=implementation,
             )
         else:

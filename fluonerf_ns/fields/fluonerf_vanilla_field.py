@@ -65,8 +65,6 @@ class FluoNeRFVanillaField(Field):
         self.feature_layer = nn.Linear(base_mlp_layer_width, base_mlp_layer_width)
         self.structured_heads: Optional[StructuredRadianceHeads] = None
         if responses is not None:
-            if responses.camera_light.shape[0] != num_primaries:
-                raise ValueError(f"responses are for {responses.camera_light.shape[0]} primaries, the field has {num_primaries}")
             self.structured_heads = StructuredRadianceHeads(
                 responses,
                 geo_dim=base_mlp_layer_width,
@@ -77,6 +75,7 @@ class FluoNeRFVanillaField(Field):
                 basis_kind=reflectance_basis,
                 num_dyes=num_dyes,
                 residual=structured_residual,
+                num_primaries=num_primaries,
             )
         else:
             self.primary_heads = PrimaryHeads(

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import contextlib
 from dataclasses import dataclass
-from typing import Dict, Iterator
+from typing import Dict, Iterator, Optional
 
 import numpy as np
 import torch
@@ -123,6 +123,7 @@ class StructuredRadianceHeads(nn.Module):
         implementation: nerfstudio MLP implementation.
         basis_kind: 'polynomial' or 'gaussian' (``smooth_basis``).
         residual: add the per-primary residual term.
+        num_primaries: the field's C, checked against the responses' (None: not checked).
     """
 
     def __init__(
@@ -137,9 +138,12 @@ class StructuredRadianceHeads(nn.Module):
         implementation: str = "torch",
         basis_kind: str = "polynomial",
         residual: bool = False,
+        num_primaries: Optional[int] = None,
     ) -> None:
         super().__init__()
         self.num_primaries = responses.camera_light.shape[0]
+        if num_primaries is not None and num_primaries != self.num_primaries:
+            raise ValueError(f"responses are for {self.num_primaries} primaries, the field has {num_primaries}")
         self.num_dyes = num_dyes
         basis = torch.tensor(smooth_basis(basis_size, basis_kind), dtype=torch.float32)
         self.register_buffer("basis", basis, persistent=False)  # [B, N]

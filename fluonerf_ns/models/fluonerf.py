@@ -67,11 +67,7 @@ class FluoNeRFModel(RadianceHeadsMixin, LightingMixin, NerfactoModel):
         self.field = FluoNeRFField(
             self.scene_box.aabb,
             num_primaries=self.num_primaries,
-            responses=self.primary_responses(),
-            reflectance_basis_size=self.config.reflectance_basis_size,
-            reflectance_basis=self.config.reflectance_basis,
-            num_dyes=self.config.num_dyes,
-            structured_residual=self.config.structured_residual,
+            **self.radiance_head_options(),
             hidden_dim=self.config.hidden_dim,
             num_levels=self.config.num_levels,
             max_res=self.config.max_res,

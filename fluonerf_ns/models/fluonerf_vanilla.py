@@ -59,11 +59,7 @@ class FluoNeRFVanillaModel(RadianceHeadsMixin, LightingMixin, Model):
             base_mlp_num_layers=self.config.base_mlp_num_layers,
             base_mlp_layer_width=self.config.base_mlp_layer_width,
             head_mlp_layer_width=self.config.head_mlp_layer_width,
-            responses=self.primary_responses(),
-            reflectance_basis_size=self.config.reflectance_basis_size,
-            reflectance_basis=self.config.reflectance_basis,
-            num_dyes=self.config.num_dyes,
-            structured_residual=self.config.structured_residual,
+            **self.radiance_head_options(),
         )
         self.field_coarse = FluoNeRFVanillaField(**field_args)
         self.field_fine = FluoNeRFVanillaField(**field_args)

@@ -66,6 +66,16 @@ class RadianceHeadsMixin:
             self.coeff_scale.cpu().numpy(),  # type: ignore[attr-defined]
         )
 
+    def radiance_head_options(self) -> Dict:
+        """The field arguments that choose and shape its heads (both fields take the same ones)."""
+        return dict(
+            responses=self.primary_responses(),
+            reflectance_basis_size=self.config.reflectance_basis_size,  # type: ignore[attr-defined]
+            reflectance_basis=self.config.reflectance_basis,  # type: ignore[attr-defined]
+            num_dyes=self.config.num_dyes,  # type: ignore[attr-defined]
+            structured_residual=self.config.structured_residual,  # type: ignore[attr-defined]
+        )
+
     def structured_heads_modules(self) -> List[StructuredRadianceHeads]:
         """The model's structured heads (the vanilla backbone has two: coarse and fine)."""
         return [m for m in self.modules() if isinstance(m, StructuredRadianceHeads)]  # type: ignore[attr-defined]
