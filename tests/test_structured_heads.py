@@ -145,6 +145,17 @@ def test_learned_dyes_are_plotted_and_free_heads_have_none(tmp_path):
     assert names == ["dye0_absorption", "dye0_emission", "dye1_absorption", "dye1_emission"]
     np.testing.assert_allclose(spectra[3], dyes.emission[1], atol=1e-6)
     assert png.stat().st_size > 0 and not list((tmp_path / "dyes").glob("*.tmp"))
+    # the paper's network: its fine network's dyes
+    from fluonerf_ns.method_configs.fluonerf_configs import fluonerf_vanilla_config
+
+    vanilla = make_pipeline(root, fluonerf_vanilla_config, head_type="structured", num_dyes=3, num_coarse_samples=8, num_importance_samples=8)
+    with torch.no_grad():  # the two networks' dyes start alike: make the coarse one's differ
+        vanilla.model.field_coarse.structured_heads.emission_logits.add_(torch.linspace(0.0, 3.0, len(WAVELENGTHS_NM)))
+        fine, coarse = (m.structured_heads.dye_spectra()["emission"].double().numpy() for m in (vanilla.model.field_fine, vanilla.model.field_coarse))
+    vanilla_dyes = learned_dyes(vanilla.model.eval())
+    assert vanilla_dyes.absorption.shape == (3, len(WAVELENGTHS_NM))
+    np.testing.assert_allclose(vanilla_dyes.emission, fine / fine.max(axis=1, keepdims=True), rtol=1e-6)
+    assert not np.allclose(vanilla_dyes.emission, coarse / coarse.max(axis=1, keepdims=True), rtol=1e-2)
     with pytest.raises(DyePlotError, match=r"this model learned no dyes: .* \(the model has head_type='free', num_dyes=4\)"):
         learned_dyes(make_pipeline(root).model)
 

@@ -44,7 +44,9 @@ class LearnedDyes:
 
 def learned_dyes(model, cameras=None) -> LearnedDyes:
     """The dyes of a FluoNeRF model with structured heads; ``cameras`` (a nerfstudio Cameras) weigh their share."""
-    heads = getattr(getattr(model, "field", None), "structured_heads", None)
+    # the vanilla backbone has coarse and fine heads: the fine network's make the images
+    modules = model.structured_heads_modules() if hasattr(model, "structured_heads_modules") else []
+    heads = modules[-1] if modules else None
     if heads is None or not heads.num_dyes:
         raise DyePlotError(
             "this model learned no dyes: they exist with --pipeline.model.head-type structured and --pipeline.model.num-dyes > 0 "
