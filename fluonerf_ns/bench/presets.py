@@ -140,8 +140,7 @@ DISPLAY_EXTRA_TEST_LIGHTS: Tuple[str, ...] = ("A", "blackbody:3000", "R")
 PAINTS_EXTRA_TEST_LIGHTS: Tuple[str, ...] = DISPLAY_EXTRA_TEST_LIGHTS + ("B", "G")
 
 
-def _display(scene: str, resolution: int, train: int, test: int) -> SceneSpec:
-    extra = PAINTS_EXTRA_TEST_LIGHTS if scene == "paints" else DISPLAY_EXTRA_TEST_LIGHTS
+def _display(scene: str, resolution: int, train: int, test: int, extra: Tuple[str, ...] = DISPLAY_EXTRA_TEST_LIGHTS) -> SceneSpec:
     return SceneSpec(f"{scene}-display", scene, "display", resolution, train, test, extra_test_lights=extra)
 
 
@@ -176,7 +175,7 @@ def default() -> Preset:
         _display("cube-and-ball", 32, 60, 2),
         _display("woodwork", 32, 60, 2),
         # fluorescence over most of the image: white balance alone is below 32 dB under the short-wavelength lights
-        _display("paints", 32, 60, 2),
+        _display("paints", 32, 60, 2, extra=PAINTS_EXTRA_TEST_LIGHTS),
         # 12 images per LED, as the paper's Table 4 (150 images for 12 LEDs); 5 per LED left the heads unconstrained
         _stage("pumpkin", 32, 144, 2),
     ]

@@ -12,6 +12,7 @@ import numpy as np
 
 from fluonerf_ns.bench.findings import all_findings
 from fluonerf_ns.bench.seeds import mean_and_spread_text, seed_count, spread
+from fluonerf_ns.bench.seeds import number_text as _num
 
 CURVE_KEYS = (
     "psnr",
@@ -45,12 +46,6 @@ def _lights(summary: Dict, order: Sequence[str] = ()) -> List[str]:
     return sorted(lights, key=lambda l: (rank.get(l, len(rank)), l))
 
 
-def _num(value, digits: int = 2) -> str:
-    if value is None or (isinstance(value, float) and math.isnan(value)):
-        return "–"
-    if isinstance(value, float) and math.isinf(value):
-        return "∞"
-    return f"{value:.{digits}f}"
 
 
 def write_csvs(results: Dict, out: Path) -> None:

@@ -14,6 +14,7 @@ method moved between seeds" (``margin_db``).
 from __future__ import annotations
 
 import copy
+import math
 from typing import Dict, List, Mapping, Sequence
 
 import numpy as np
@@ -91,11 +92,18 @@ def seed_count(run: Dict) -> int:
     return len(run.get("seeds", [None]))
 
 
+def number_text(value, digits: int = 2) -> str:
+    """A table cell: '–' for a missing or NaN value, '∞' for an infinite one."""
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "–"
+    if isinstance(value, float) and math.isinf(value):
+        return "∞"
+    return f"{value:.{digits}f}"
+
+
 def mean_and_spread_text(run: Dict, light: str = "all", key: str = "psnr", digits: int = 2) -> str:
     """'31.25 ± 1.36' (or '31.25' for one seed)."""
     value = run["curve"][-1]["summary"].get(light, {}).get(key, float("nan"))
-    if value is None or not np.isfinite(value):
-        return "–" if value is None or np.isnan(value) else "∞"
-    if seed_count(run) < 2:
-        return f"{value:.{digits}f}"
+    if seed_count(run) < 2 or value is None or not np.isfinite(value):
+        return number_text(value, digits)
     return f"{value:.{digits}f} ± {spread(run, light, key):.{digits}f}"
