@@ -219,12 +219,13 @@ class Bench:
     def _rescore(preset: Preset, out: Path, seeds: List[int]) -> None:
         from rich.progress import track
 
-        from fluonerf_ns.bench.worker import read_run_record, rescore_run
+        from fluonerf_ns.bench.worker import rescore_run, stored_run_record
 
-        stored = [(run, seed) for run in preset.runs for seed in seeds if read_run_record(out, preset, run, seed) is not None]
+        found = [(run, seed, stored_run_record(out, preset, run, seed)) for run in preset.runs for seed in seeds]
+        stored = [(run, seed, record) for run, seed, record in found if record is not None]
         added = 0
-        for run, seed in track(stored, description=f"fluonerf-bench: rescoring {len(stored)} stored runs"):
-            rows = rescore_run(out, preset, run, seed)
+        for run, seed, (path, record) in track(stored, description=f"fluonerf-bench: rescoring {len(stored)} stored runs"):
+            rows = rescore_run(path, record)
             added += bool(rows)
             if rows:
                 print(f"fluonerf-bench: {run.key} (seed {seed}): added {', '.join(rows)}", flush=True)

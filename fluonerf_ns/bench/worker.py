@@ -116,17 +116,13 @@ def read_run_record(output_dir: Path, preset: Preset, spec: RunSpec, seed: int) 
     return stored[1] if stored else None
 
 
-def rescore_run(output_dir: Path, preset: Preset, spec: RunSpec, seed: int) -> List[str]:
-    """Add to a stored run's final evaluation the rows today's evaluation makes and its record lacks (e.g.
-    ``summary_direct_spectrum``), from its final checkpoint; the rows it has stay as they are. Returns
-    the rows added."""
+def rescore_run(path: Path, record: Dict) -> List[str]:
+    """Add to a stored run's final evaluation (``stored_run_record``: its path and record) the rows today's
+    evaluation makes and the record lacks (e.g. ``summary_direct_spectrum``), from its final checkpoint;
+    the rows it has stay as they are. Returns the rows added."""
     from nerfstudio.utils.eval_utils import eval_setup
 
-    stored = stored_run_record(output_dir, preset, spec, seed)
-    if stored is None:
-        return []
-    path, record = stored
-    with contextlib.redirect_stdout(open(os.devnull, "w")):
+    with open(os.devnull, "w") as sink, contextlib.redirect_stdout(sink):
         config, pipeline, _, _ = eval_setup(Path(record["result"]["checkpoint_config"]), test_mode="test")
     data = Path(config.pipeline.datamanager.data)  # the data set it was trained on (a record may come from another bench)
     evaluated = evaluation.evaluate_run(pipeline, data.parent if data.suffix == ".json" else data)
