@@ -138,3 +138,28 @@ def test_a_two_seed_bench_stores_each_seed_reports_their_mean_and_rescores(tmp_p
     again = json.loads(path.read_text())["result"]["curve"][-1]["summary_direct_spectrum"]
     for light, metrics in direct.items():
         assert again[light]["psnr"] == pytest.approx(metrics["psnr"], abs=0.05), light
+
+
+def test_a_record_is_not_reused_once_its_models_defaults_change(tmp_path, monkeypatch):
+    """--resume and --collect-only take a stored run only if the method's model configuration is the one it
+    was trained with; records from before the digest existed are still read by their other settings."""
+    from fluonerf_ns.bench import worker
+    from fluonerf_ns.bench.presets import quick
+    from fluonerf_ns.method_configs.baseline_configs import ALL_CONFIGS
+
+    preset = quick()
+    spec = next(r for r in preset.runs if r.method == "fluonerf-cpu")
+    path = worker.run_record_path(tmp_path, spec.key, 42)
+    fingerprint = worker.run_fingerprint(preset, spec, 42)
+    worker.write_json_atomic(path, {"fingerprint": fingerprint, "result": {"name": spec.name}})
+    assert worker.read_run_record(tmp_path, preset, spec, 42)["result"] == {"name": spec.name}
+    assert worker.read_run_record(tmp_path, preset, spec, 43) is None  # another seed
+
+    model = ALL_CONFIGS[spec.method].pipeline.model
+    monkeypatch.setattr(model, "fluorescence_sparsity_mult", model.fluorescence_sparsity_mult * 10)
+    assert worker.run_fingerprint(preset, spec, 42)["model"] != fingerprint["model"]
+    assert worker.read_run_record(tmp_path, preset, spec, 42) is None
+
+    legacy = {key: value for key, value in fingerprint.items() if key != "model"}
+    worker.write_json_atomic(path, {"fingerprint": legacy, "result": {"name": spec.name}})
+    assert worker.read_run_record(tmp_path, preset, spec, 42) is not None

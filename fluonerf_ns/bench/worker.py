@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import fcntl
+import hashlib
 import json
 import os
 import time
@@ -140,10 +141,20 @@ def scene_record_path(output_dir: Path, scene_key: str) -> Path:
     return Path(output_dir) / "work" / "scenes" / f"{scene_key}.json"
 
 
+def model_config_digest(method: str) -> str:
+    """A digest of the method's registered model configuration (every option and default), so that a
+    record made before a default changed is not taken for today's (sha256 of its repr, which holds no
+    addresses)."""
+    from fluonerf_ns.method_configs.baseline_configs import ALL_CONFIGS
+
+    return hashlib.sha256(repr(ALL_CONFIGS[method].pipeline.model).encode()).hexdigest()[:16]
+
+
 def run_fingerprint(preset: Preset, spec: RunSpec, seed: int) -> Dict:
     """Everything a run's result depends on: a stored record is reused only when this matches."""
     return {
         "run": dataclasses.asdict(spec),
+        "model": model_config_digest(spec.method),
         "scene": dataclasses.asdict(preset.scene(spec.scene)),
         "rays_per_batch": preset.rays_per_batch,
         "eval_fractions": list(preset.eval_fractions),
@@ -158,14 +169,19 @@ def scene_fingerprint(preset: Preset, scene_key: str) -> Dict:
 
 
 def read_record(path: Path, fingerprint: Dict) -> Optional[Dict]:
-    """The stored record at ``path`` if it was made with ``fingerprint``'s settings, else None."""
+    """The stored record at ``path`` if it was made with ``fingerprint``'s settings, else None. A record
+    from before fingerprints held the model's digest (no 'model') is compared on the other settings."""
     if not path.is_file():
         return None
     try:
         record = json.loads(path.read_text())
     except (OSError, ValueError):
         return None
-    return record if record.get("fingerprint") == json.loads(json.dumps(fingerprint, default=_json_default)) else None
+    stored = record.get("fingerprint")
+    expected = json.loads(json.dumps(fingerprint, default=_json_default))
+    if isinstance(stored, dict) and "model" not in stored:  # made before records held the model's digest
+        expected.pop("model", None)
+    return record if stored == expected else None
 
 
 def write_json_atomic(path: Path, data: Dict) -> None:
