@@ -41,6 +41,7 @@ def test_responses_are_the_integrals_of_reflectance_specular_and_dyes():
         heads.log_gain.copy_(torch.log(torch.tensor([1.0, 2.0, 0.5])))
     out = heads(torch.randn(4, 3, 5), torch.randn(4, 3, 4))
     assert out["radiance"].shape == (4, 3, 3, 3) and out[FLUORESCENCE_AMOUNTS].shape == (4, 3, 2)
+    torch.testing.assert_close(out[FLUORESCENCE_AMOUNTS], torch.full((4, 3, 2), float(np.log(2.0))), rtol=1e-6, atol=0)
 
     light = PRIMARIES * SCALE[:, None]
     camera_light = sensitivities[None] * light[:, None] * WAVELENGTH_STEP_NM  # [C, 3, N]
@@ -229,3 +230,31 @@ def test_a_spectrum_rendered_directly_equals_its_composition_when_it_lies_in_the
         torch.testing.assert_close(model.render_primary_images(camera), stack)
     with pytest.raises(ValueError, match=r"needs structured heads .* this model has head_type='free'"):
         make_pipeline(root).model.render_spectrum_images(camera, primaries)
+
+
+def test_the_log_sparsity_penalty_acts_like_l1_on_small_amounts_and_falls_off_on_large_ones():
+    """Slope 1 at amount 0 for both penalties; the log-sum penalty's slope is scale / (scale + f), so true
+    fluorescence (amounts ≫ scale) is barely shrunk; it never exceeds L1; unknown kinds and scales are refused."""
+    from fluonerf_ns.models.radiance_heads import sparsity_penalty
+
+    scale = 0.03
+    amounts = torch.tensor([[0.0, 0.01, 0.3], [0.03, 0.8, 0.0]], dtype=torch.float64, requires_grad=True)
+    log_penalty = sparsity_penalty(amounts, "log", scale)
+    (slope,) = torch.autograd.grad(log_penalty, amounts)
+    rays = amounts.shape[0]
+    torch.testing.assert_close(slope * rays, scale / (scale + amounts.detach()), rtol=1e-12, atol=0)
+    assert slope[0, 0] * rays == pytest.approx(1.0) and slope[0, 2] * rays == pytest.approx(0.0909, abs=1e-4)
+    l1 = sparsity_penalty(amounts, "l1", scale)
+    (l1_slope,) = torch.autograd.grad(l1, amounts)
+    torch.testing.assert_close(l1_slope * rays, torch.ones_like(amounts), rtol=0, atol=0)
+    assert l1.item() == pytest.approx(amounts.sum().item() / rays)
+    assert 0 < log_penalty.item() < l1.item()
+    with pytest.raises(ValueError, match="positive scale"):
+        sparsity_penalty(amounts, "log", 0.0)
+    with pytest.raises(ValueError, match="unknown fluorescence sparsity 'l2'"):
+        sparsity_penalty(amounts, "l2", scale)
+
+
+def test_a_log_sparsity_penalty_without_a_positive_scale_is_refused_before_training(tmp_path):
+    with pytest.raises(FluoNeRFDataError, match=r"fluorescence-sparsity-scale must be positive for the 'log' sparsity penalty, got 0.0"):
+        make_pipeline(write_tiny_dataset(tmp_path / "scene"), head_type="structured", fluorescence_sparsity_scale=0.0)

@@ -40,12 +40,28 @@ class RadianceHeadsConfig:
     """Structured heads: Legendre polynomials over 360-760 nm, or a constant plus Gaussian bumps."""
     num_dyes: int = 4
     """Structured heads: scene-wide fluorescent dyes with learned absorption and emission spectra (0: reflectance only, the wavelength-preserving model of NeRD-like relighting)."""
-    fluorescence_sparsity_mult: float = 1e-4
-    """Structured heads: weight of the L1 penalty on the rendered dye amounts (fluorescence lives in few places; 1e-3 suppressed it where it covers most of the image, docs/structured_heads.md)."""
+    fluorescence_sparsity_mult: float = 1e-3
+    """Structured heads: weight of the sparsity penalty on the rendered dye amounts (fluorescence lives in few places): its slope at amount 0."""
+    fluorescence_sparsity: Literal["log", "l1"] = "log"
+    """Structured heads: 'l1': mult · Σ_j f_j, which also shrinks true fluorescence (at 1e-3 it suppressed it where it covers most of the image); 'log': mult · scale · Σ_j log(1 + f_j / scale), the log-sum penalty of reweighted L1 (Candès, Wakin & Boyd 2008): as strong as L1 on amounts below the scale, where fluorescence is spurious, and weaker as 1 / amount above it (docs/structured_heads.md)."""
+    fluorescence_sparsity_scale: float = 0.03
+    """Structured heads, 'log' sparsity: the dye amount above which the penalty's slope falls off (measured: true fluorescence renders at 0.2-0.8, spurious amounts at 0.001-0.01)."""
     structured_residual: bool = False
     """Structured heads: add a per-primary residual (signed, from 0) for what the structure cannot explain: primaries from different directions, inter-reflection."""
     residual_penalty_mult: float = 1e-2
     """Structured heads with a residual: weight of the L1 penalty on the rendered residual (it takes over only where it must)."""
+
+
+def sparsity_penalty(amounts: torch.Tensor, kind: str, scale: float) -> torch.Tensor:
+    """Mean over rays of the sparsity penalty of the rendered dye amounts [R, J] (≥ 0), slope 1 at amount 0:
+    'l1' Σ_j f_j; 'log' scale · Σ_j log(1 + f_j / scale), whose slope scale / (scale + f) falls off above ``scale``."""
+    if kind == "l1":
+        return amounts.sum(-1).mean()
+    if kind == "log":
+        if scale <= 0:
+            raise ValueError(f"the log sparsity penalty needs a positive scale, got {scale}")
+        return (scale * torch.log1p(amounts / scale)).sum(-1).mean()
+    raise ValueError(f"unknown fluorescence sparsity {kind!r}: 'log' or 'l1'")
 
 
 class RadianceHeadsMixin:
@@ -67,7 +83,14 @@ class RadianceHeadsMixin:
         )
 
     def radiance_head_options(self) -> Dict:
-        """The field arguments that choose and shape its heads (both fields take the same ones)."""
+        """The field arguments that choose and shape its heads (both fields take the same ones); a sparsity
+        penalty that cannot work is refused here, before any training."""
+        config = self.config  # type: ignore[attr-defined]
+        if config.head_type == "structured" and config.fluorescence_sparsity == "log" and not config.fluorescence_sparsity_scale > 0:
+            raise FluoNeRFDataError(
+                f"--pipeline.model.fluorescence-sparsity-scale must be positive for the 'log' sparsity penalty, "
+                f"got {config.fluorescence_sparsity_scale}"
+            )
         return dict(
             responses=self.primary_responses(),
             reflectance_basis_size=self.config.reflectance_basis_size,  # type: ignore[attr-defined]
@@ -136,6 +159,8 @@ class RadianceHeadsMixin:
         """The L1 penalties of the structured heads: on the rendered dye amounts (fluorescence lives in few
         places) and on the rendered residual (it takes over only where the structure fails)."""
         if DYE_AMOUNTS in outputs and self.config.fluorescence_sparsity_mult > 0:  # type: ignore[attr-defined]
-            loss_dict["fluorescence_sparsity"] = self.config.fluorescence_sparsity_mult * outputs[DYE_AMOUNTS].sum(-1).mean()  # type: ignore[attr-defined]
+            loss_dict["fluorescence_sparsity"] = self.config.fluorescence_sparsity_mult * sparsity_penalty(  # type: ignore[attr-defined]
+                outputs[DYE_AMOUNTS], self.config.fluorescence_sparsity, self.config.fluorescence_sparsity_scale  # type: ignore[attr-defined]
+            )
         if RESIDUAL_RGB in outputs and self.config.residual_penalty_mult > 0:  # type: ignore[attr-defined]
             loss_dict["residual_penalty"] = self.config.residual_penalty_mult * outputs[RESIDUAL_RGB].mean()  # type: ignore[attr-defined]
