@@ -46,8 +46,6 @@ def _lights(summary: Dict, order: Sequence[str] = ()) -> List[str]:
     return sorted(lights, key=lambda l: (rank.get(l, len(rank)), l))
 
 
-
-
 def write_csvs(results: Dict, out: Path) -> None:
     with open(out / "curves.csv", "w", newline="") as handle:
         writer = csv.writer(handle)

@@ -93,10 +93,10 @@ class RadianceHeadsMixin:
             )
         return dict(
             responses=self.primary_responses(),
-            reflectance_basis_size=self.config.reflectance_basis_size,  # type: ignore[attr-defined]
-            reflectance_basis=self.config.reflectance_basis,  # type: ignore[attr-defined]
-            num_dyes=self.config.num_dyes,  # type: ignore[attr-defined]
-            structured_residual=self.config.structured_residual,  # type: ignore[attr-defined]
+            reflectance_basis_size=config.reflectance_basis_size,
+            reflectance_basis=config.reflectance_basis,
+            num_dyes=config.num_dyes,
+            structured_residual=config.structured_residual,
         )
 
     def structured_heads_modules(self) -> List[StructuredRadianceHeads]:
