@@ -258,3 +258,25 @@ def test_the_log_sparsity_penalty_acts_like_l1_on_small_amounts_and_falls_off_on
 def test_a_log_sparsity_penalty_without_a_positive_scale_is_refused_before_training(tmp_path):
     with pytest.raises(FluoNeRFDataError, match=r"fluorescence-sparsity-scale must be positive for the 'log' sparsity penalty, got 0.0"):
         make_pipeline(write_tiny_dataset(tmp_path / "scene"), head_type="structured", fluorescence_sparsity_scale=0.0)
+
+
+def test_the_heads_start_matte_with_the_specular_term_at_its_start_fraction_of_white():
+    """At MLP output 0 the specular term is exactly ``specular_start`` times a white reflector's response."""
+    responses = PrimaryResponses.from_spectra(PRIMARIES, camera_sensitivities(), SCALE)
+    outputs = {}
+    for start in (0.02, 0.5):
+        heads = StructuredRadianceHeads(responses, geo_dim=5, direction_dim=4, num_layers=2, layer_width=8, num_dyes=0, specular_start=start)
+        _zeroed(heads.diffuse)  # reflectance sigmoid(0) = 0.5
+        _zeroed(heads.specular)
+        outputs[start] = heads(torch.randn(2, 3, 5), torch.randn(2, 3, 4))["radiance"][0, 0].double().detach()
+    white = torch.tensor(responses.camera_light.sum(-1), dtype=torch.float64)  # [C, 3], largest value 1
+    torch.testing.assert_close(outputs[0.02], (0.5 + 0.02) * white, rtol=1e-6, atol=1e-7)
+    torch.testing.assert_close(outputs[0.5] - outputs[0.02], 0.48 * white, rtol=1e-6, atol=1e-7)
+    with pytest.raises(ValueError, match="positive fraction of a white reflector, got 0.0"):
+        StructuredRadianceHeads(responses, geo_dim=5, direction_dim=4, specular_start=0.0)
+
+
+def test_a_specular_start_that_is_not_positive_is_refused_before_training(tmp_path):
+    with pytest.raises(FluoNeRFDataError, match=r"specular-start must be positive \(softplus never reaches 0\), got -0.1"):
+        make_pipeline(write_tiny_dataset(tmp_path / "scene"), head_type="structured", specular_start=-0.1)
+

@@ -13,7 +13,7 @@ from nerfstudio.fields.base_field import get_normalized_directions
 from nerfstudio.fields.nerfacto_field import NerfactoField
 
 from fluonerf_ns.fields.primary_heads import PrimaryHeads
-from fluonerf_ns.fields.structured_heads import PrimaryResponses, StructuredRadianceHeads
+from fluonerf_ns.fields.structured_heads import SPECULAR_START, PrimaryResponses, StructuredRadianceHeads
 
 PRIMARY_RGB = "primary_rgb"
 """Field output: per-primary linear radiance [R, S, C, 3]."""
@@ -57,6 +57,7 @@ class FluoNeRFField(NerfactoField):
         reflectance_basis_size: int = 3,
         reflectance_basis: str = "polynomial",
         num_dyes: int = 4,
+        specular_start: float = SPECULAR_START,
         structured_residual: bool = False,
         **kwargs,
     ) -> None:
@@ -83,6 +84,7 @@ class FluoNeRFField(NerfactoField):
                 basis_size=reflectance_basis_size,
                 basis_kind=reflectance_basis,
                 num_dyes=num_dyes,
+                specular_start=specular_start,
                 residual=structured_residual,
                 num_primaries=num_primaries,
                 implementation=implementation,

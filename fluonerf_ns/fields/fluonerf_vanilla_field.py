@@ -15,7 +15,7 @@ from nerfstudio.fields.base_field import Field
 
 from fluonerf_ns.fields.fluonerf_field import PRIMARY_RGB, active_primaries
 from fluonerf_ns.fields.primary_heads import PrimaryHeads
-from fluonerf_ns.fields.structured_heads import PrimaryResponses, StructuredRadianceHeads
+from fluonerf_ns.fields.structured_heads import SPECULAR_START, PrimaryResponses, StructuredRadianceHeads
 
 
 class FluoNeRFVanillaField(Field):
@@ -27,7 +27,7 @@ class FluoNeRFVanillaField(Field):
         head_mlp_layer_width: width of each primary's view-dependent output branch.
         position_frequencies / direction_frequencies: positional encoding octaves (10 and 4 in NeRF).
         responses: the primaries and camera: structured heads instead of free ones (``StructuredRadianceHeads``).
-        reflectance_basis_size / reflectance_basis / num_dyes / structured_residual: the structured heads' options.
+        reflectance_basis_size / reflectance_basis / num_dyes / specular_start / structured_residual: the structured heads' options.
     """
 
     def __init__(
@@ -43,6 +43,7 @@ class FluoNeRFVanillaField(Field):
         reflectance_basis_size: int = 3,
         reflectance_basis: str = "polynomial",
         num_dyes: int = 4,
+        specular_start: float = SPECULAR_START,
         structured_residual: bool = False,
     ) -> None:
         super().__init__()
@@ -74,6 +75,7 @@ class FluoNeRFVanillaField(Field):
                 basis_size=reflectance_basis_size,
                 basis_kind=reflectance_basis,
                 num_dyes=num_dyes,
+                specular_start=specular_start,
                 residual=structured_residual,
                 num_primaries=num_primaries,
             )

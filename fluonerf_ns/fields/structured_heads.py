@@ -50,6 +50,8 @@ RESIDUAL_RGB = "residual_rgb"
 #: step whatever its gradient, and at full scale the zero-started residual turned into noise everywhere
 #: (pumpkin, 500 iterations: 18.1 dB against 26.3 without it; at 0.1: 25.5 dB)
 RESIDUAL_OUTPUT_SCALE = 0.1
+#: the specular term at MLP output 0, as a fraction of a white reflector's response: softplus(0) = ln 2
+SPECULAR_START = float(np.log(2.0))
 
 
 def smooth_basis(num_functions: int, kind: str = "polynomial", low_nm: float = 360.0, high_nm: float = 760.0) -> np.ndarray:
@@ -122,6 +124,7 @@ class StructuredRadianceHeads(nn.Module):
         num_dyes: J, scene-wide fluorescent dyes (0: reflectance only, the wavelength-preserving model).
         implementation: nerfstudio MLP implementation.
         basis_kind: 'polynomial' or 'gaussian' (``smooth_basis``).
+        specular_start: the specular term at MLP output 0, as a fraction of a white reflector's response (> 0).
         residual: add the per-primary residual term.
         num_primaries: the field's C, checked against the responses' (None: not checked).
     """
@@ -137,6 +140,7 @@ class StructuredRadianceHeads(nn.Module):
         num_dyes: int = 4,
         implementation: str = "torch",
         basis_kind: str = "polynomial",
+        specular_start: float = SPECULAR_START,
         residual: bool = False,
         num_primaries: Optional[int] = None,
     ) -> None:
@@ -145,6 +149,10 @@ class StructuredRadianceHeads(nn.Module):
         if num_primaries is not None and num_primaries != self.num_primaries:
             raise ValueError(f"responses are for {self.num_primaries} primaries, the field has {num_primaries}")
         self.num_dyes = num_dyes
+        if not specular_start > 0:
+            raise ValueError(f"the specular term starts at a positive fraction of a white reflector, got {specular_start}")
+        # softplus(output + offset) = specular_start at output 0 (offset exactly 0 at the default ln 2)
+        self.specular_offset = float(np.log(np.expm1(specular_start)))
         basis = torch.tensor(smooth_basis(basis_size, basis_kind), dtype=torch.float32)
         self.register_buffer("basis", basis, persistent=False)  # [B, N]
         camera_light = torch.tensor(responses.camera_light, dtype=torch.float32)
@@ -209,7 +217,7 @@ class StructuredRadianceHeads(nn.Module):
         reflectance = torch.sigmoid(diffuse_out[:, : self.basis.shape[0]] @ self.basis)  # [P, N] in [0, 1]
         radiance = torch.einsum("pn,ckn->pck", reflectance, self.camera_light)
         view = torch.cat([geo, encoded_directions.reshape(len(geo), -1)], dim=-1)
-        shine = self.softplus(self.specular(view).float())
+        shine = self.softplus(self.specular(view).float() + self.specular_offset)
         radiance = radiance + shine[:, :, None] * self.white[None]
         outputs: Dict[str, Tensor] = {}
         if self.residual is not None:

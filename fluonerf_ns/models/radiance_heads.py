@@ -19,6 +19,7 @@ from fluonerf_ns.fields.structured_heads import (
     FLUORESCENCE_AMOUNTS,
     FLUORESCENT_RGB,
     RESIDUAL_RGB,
+    SPECULAR_START,
     PrimaryResponses,
     StructuredRadianceHeads,
 )
@@ -46,6 +47,8 @@ class RadianceHeadsConfig:
     """Structured heads: 'l1': mult · Σ_j f_j, which also shrinks true fluorescence (at 1e-3 it suppressed it where it covers most of the image); 'log': mult · scale · Σ_j log(1 + f_j / scale), the log-sum penalty of reweighted L1 (Candès, Wakin & Boyd 2008): as strong as L1 on amounts below the scale, where fluorescence is spurious, and weaker as 1 / amount above it (docs/structured_heads.md)."""
     fluorescence_sparsity_scale: float = 0.03
     """Structured heads, 'log' sparsity: the dye amount above which the penalty's slope falls off (measured: true fluorescence renders at 0.2-0.8, spurious amounts at 0.001-0.01)."""
+    specular_start: float = SPECULAR_START
+    """Structured heads: the specular term where its MLP outputs 0 (at the start), as a fraction of a white reflector's response (> 0). ln 2 = softplus(0), measured best at the bench's 32 px; a matte start (0.02) fits the demo's 64 px training images faster but lost 2 dB on the bench's pumpkin (docs/structured_heads.md)."""
     structured_residual: bool = False
     """Structured heads: add a per-primary residual (signed, from 0) for what the structure cannot explain: primaries from different directions, inter-reflection."""
     residual_penalty_mult: float = 1e-2
@@ -86,6 +89,8 @@ class RadianceHeadsMixin:
         """The field arguments that choose and shape its heads (both fields take the same ones); a sparsity
         penalty that cannot work is refused here, before any training."""
         config = self.config  # type: ignore[attr-defined]
+        if config.head_type == "structured" and not config.specular_start > 0:
+            raise FluoNeRFDataError(f"--pipeline.model.specular-start must be positive (softplus never reaches 0), got {config.specular_start}")
         if config.head_type == "structured" and config.fluorescence_sparsity == "log" and not config.fluorescence_sparsity_scale > 0:
             raise FluoNeRFDataError(
                 f"--pipeline.model.fluorescence-sparsity-scale must be positive for the 'log' sparsity penalty, "
@@ -96,6 +101,7 @@ class RadianceHeadsMixin:
             reflectance_basis_size=config.reflectance_basis_size,
             reflectance_basis=config.reflectance_basis,
             num_dyes=config.num_dyes,
+            specular_start=config.specular_start,
             structured_residual=config.structured_residual,
         )
 
