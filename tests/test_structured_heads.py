@@ -280,3 +280,18 @@ def test_a_specular_start_that_is_not_positive_is_refused_before_training(tmp_pa
     with pytest.raises(FluoNeRFDataError, match=r"specular-start must be positive \(softplus never reaches 0\), got -0.1"):
         make_pipeline(write_tiny_dataset(tmp_path / "scene"), head_type="structured", specular_start=-0.1)
 
+
+def test_the_demo_passes_model_options_that_ns_train_reads_into_the_model_config(tmp_path):
+    import tyro
+    from nerfstudio.configs.method_configs import AnnotatedBaseConfigUnion
+
+    from fluonerf_ns.scripts.demo import Demo
+
+    demo = tyro.cli(Demo, args=["--method", "fluonerf-structured-cpu", "--model-options", "specular-start", "0.02"])
+    command = demo.train_command(tmp_path / "data", tmp_path / "runs")
+    assert command[-2:] == ["--pipeline.model.specular-start", "0.02"]
+    config = tyro.cli(AnnotatedBaseConfigUnion, args=command[1:])
+    assert config.method_name == "fluonerf-structured-cpu"
+    assert config.pipeline.model.specular_start == 0.02
+    assert config.pipeline.model.head_type == "structured"
+    assert tyro.cli(Demo, args=[]).train_command(tmp_path / "data", tmp_path / "runs")[-1] == "True"  # no options by default

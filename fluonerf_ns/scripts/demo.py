@@ -4,6 +4,7 @@ render a relit result. CPU-sized by default (about 10 minutes on 2 cores).
     fluonerf-demo                                  # pumpkin scene, display rig, 64 x 64
     fluonerf-demo --rig lightstage --scene cube-and-ball
     fluonerf-demo --method fluonerf --device cuda --resolution 256 --iterations 30000
+    fluonerf-demo --method fluonerf-structured-cpu --model-options specular-start 0.02
 
 Writes under --output-dir: the data set, the nerfstudio run, ``ns_eval.json`` (nerfstudio's
 ns-eval), ``per_light_metrics.json`` / ``.md`` (per-light and masked metrics beside the oracle
@@ -17,9 +18,10 @@ import os
 import subprocess
 import sys
 import time
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
-from typing import List, Literal, Optional
+from typing import Dict, List, Literal, Optional
 
 import numpy as np
 import tyro
@@ -120,6 +122,26 @@ class Demo:
     """Where to train."""
     seed: int = 0
     """Seed of the scene generator."""
+    model_options: Dict[str, str] = dataclasses.field(default_factory=dict)
+    """Model options for ns-train, name and value (``--model-options specular-start 0.02`` passes
+    ``--pipeline.model.specular-start 0.02``)."""
+
+    def train_command(self, data_dir: Path, runs: Path) -> List[str]:
+        """The ns-train command line of the demo's run."""
+        options = [part for name, value in self.model_options.items() for part in (f"--pipeline.model.{name}", value)]
+        return [
+            _tool("ns-train"), self.method,
+            "--data", str(data_dir),
+            "--output-dir", str(runs),
+            "--experiment-name", data_dir.name,
+            "--timestamp", "demo",
+            "--max-num-iterations", str(self.iterations),
+            "--steps-per-save", str(self.iterations),
+            "--vis", "tensorboard",
+            "--machine.device-type", self.device,
+            "--viewer.quit-on-train-completion", "True",
+            *options,
+        ]
 
     def main(self) -> None:
         from fluonerf_ns.synth.config import SynthConfig
@@ -145,18 +167,7 @@ class Demo:
         runs = self.output_dir / "runs"
         train_start = time.perf_counter()
         _run(
-            [
-                _tool("ns-train"), self.method,
-                "--data", str(data_dir),
-                "--output-dir", str(runs),
-                "--experiment-name", data_dir.name,
-                "--timestamp", "demo",
-                "--max-num-iterations", str(self.iterations),
-                "--steps-per-save", str(self.iterations),
-                "--vis", "tensorboard",
-                "--machine.device-type", self.device,
-                "--viewer.quit-on-train-completion", "True",
-            ],
+            self.train_command(data_dir, runs),
             self.output_dir / "train.log",
             run_dir=runs / data_dir.name / self.method / "demo",
             iterations=self.iterations,
@@ -189,13 +200,15 @@ class Demo:
             "config": str(config_path),
             "train_seconds": train_seconds,
             "iterations": self.iterations,
+            "model_options": self.model_options,
             "fluonerf": result["summary"],
             "oracle": oracle["summary"],
             "per_frame": result["per_frame"],
         }
         (self.output_dir / "per_light_metrics.json").write_text(json.dumps(report, indent=1))
         table = (
-            f"## fluonerf ({self.method}, {self.iterations} iterations, {train_seconds:.0f} s)\n\n"
+            f"## fluonerf ({self.method}{''.join(f', {k} {v}' for k, v in self.model_options.items())}, "
+            f"{self.iterations} iterations, {train_seconds:.0f} s)\n\n"
             + markdown_table(result["summary"])
             + "\n\n## oracle (exact primary images, fitted coefficients)\n\n"
             + markdown_table(oracle["summary"])
