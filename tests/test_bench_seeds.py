@@ -163,3 +163,45 @@ def test_a_record_is_not_reused_once_its_models_defaults_change(tmp_path, monkey
     legacy = {key: value for key, value in fingerprint.items() if key != "model"}
     worker.write_json_atomic(path, {"fingerprint": legacy, "result": {"name": spec.name}})
     assert worker.read_run_record(tmp_path, preset, spec, 42) is not None
+
+
+def test_model_options_set_typed_values_on_a_copy_and_refuse_what_the_model_lacks():
+    from fluonerf_ns.bench.runner import prepare_config, with_model_options
+    from fluonerf_ns.method_configs.baseline_configs import ALL_CONFIGS
+
+    registered = ALL_CONFIGS["fluonerf-structured-cpu"]
+    model = with_model_options(registered.pipeline.model, [("specular-start", "0.2"), ("num-dyes", "2"),
+                                                          ("structured-residual", "True"), ("fluorescence-sparsity", "l1")])
+    assert (model.specular_start, model.num_dyes, model.structured_residual, model.fluorescence_sparsity) == (0.2, 2, True, "l1")
+    assert registered.pipeline.model.specular_start != 0.2 and registered.pipeline.model.num_dyes == 4  # the registered config is untouched
+    config = prepare_config(registered, "data", "out", "scene", "run", 10, 256, model_options=[("specular-start", "0.2")])
+    assert config.pipeline.model.specular_start == 0.2
+    for options, message in (
+        ([("no-such-option", "1")], "has no option 'no-such-option'"),
+        ([("num-dyes", "two")], "option 'num-dyes' is int, got 'two'"),
+        ([("structured-residual", "yes")], "option 'structured-residual' is True or False, got 'yes'"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            with_model_options(registered.pipeline.model, options)
+
+
+def test_a_record_made_with_model_options_is_told_apart_from_the_defaults(tmp_path):
+    import dataclasses
+
+    from fluonerf_ns.bench import worker
+    from fluonerf_ns.bench.cli import Bench
+    from fluonerf_ns.bench.presets import quick
+
+    preset = quick()
+    spec = next(r for r in preset.runs if r.method == "fluonerf-cpu")
+    with_options = dataclasses.replace(preset, model_options=(("specular-start", "0.2"),))
+    path = worker.run_record_path(tmp_path, spec.key, 42)
+    worker.write_json_atomic(path, {"fingerprint": worker.run_fingerprint(preset, spec, 42), "result": {"name": spec.name}})
+    assert worker.run_fingerprint(with_options, spec, 42)["model"] != worker.run_fingerprint(preset, spec, 42)["model"]
+    assert worker.read_run_record(tmp_path, with_options, spec, 42) is None
+    assert worker.read_run_record(tmp_path, preset, spec, 42) is not None
+
+    built = Bench(preset="quick", methods=("fluonerf-cpu",), model_options={"specular-start": "0.2"}).build_preset()
+    assert built.model_options == (("specular-start", "0.2"),)
+    with pytest.raises(SystemExit, match=r"--model-options for fluonerf-cpu: FluoNeRFModelConfig has no option 'no-such-option'"):
+        Bench(preset="quick", methods=("fluonerf-cpu",), model_options={"no-such-option": "1"}).build_preset()

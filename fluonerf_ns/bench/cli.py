@@ -89,6 +89,10 @@ class Bench:
     collect_only: bool = False
     """Train nothing: merge the stored records of the selection (every seed of --seeds) into results.json,
     the tables and the figures (runs without a record are left out)."""
+    model_options: Dict[str, str] = dataclasses.field(default_factory=dict)
+    """Model options, name and value, for every selected run (``--model-options specular-start 0.2`` sets
+    pipeline.model.specular_start): an ablation without a new method. Records are told apart by their
+    model digest, so use another --output-dir or --resume retrains; runs whose model lacks an option are refused."""
     rescore: bool = False
     """Train nothing: add to every stored run of the selection the evaluation rows it lacks (rows the
     evaluation gained since it was trained, e.g. structured heads' direct spectrum renders), from its
@@ -110,6 +114,16 @@ class Bench:
             runs.append(run)
         if not runs:
             raise SystemExit("fluonerf-bench: no run left after --methods / --scenes")
+        options = tuple(self.model_options.items())
+        if options:
+            from fluonerf_ns.bench.runner import with_model_options
+            from fluonerf_ns.method_configs.baseline_configs import ALL_CONFIGS
+
+            for method in sorted({r.method for r in runs}):
+                try:
+                    with_model_options(ALL_CONFIGS[method].pipeline.model, options)
+                except ValueError as error:
+                    raise SystemExit(f"fluonerf-bench: --model-options for {method}: {error} (choose runs with --methods)") from None
         used = {r.scene for r in runs}
         scenes = [s for s in preset.scenes if s.key in used]
         for name, value in (("resolution", self.resolution), ("num_train_views", self.train_views), ("num_test_views", self.test_views)):
@@ -123,6 +137,7 @@ class Bench:
             eval_fractions=tuple(self.eval_fractions) if self.eval_fractions else preset.eval_fractions,
             threads=self.threads if self.threads is not None else preset.threads,
             device=self.device or preset.device,
+            model_options=options,
         )
 
     def main(self) -> None:
@@ -194,6 +209,7 @@ class Bench:
             "threads": preset.threads,
             "device": preset.device,
             "rays_per_batch": preset.rays_per_batch,
+            "model_options": dict(preset.model_options),
             "eval_fractions": list(preset.eval_fractions),
             "total_wall_s": time.perf_counter() - started,
             "load_average_start": load_start,

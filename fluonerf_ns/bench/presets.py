@@ -110,6 +110,8 @@ class Preset:
     threads: int = 1
     device: str = "cpu"
     expected_minutes: str = ""
+    model_options: Tuple[Tuple[str, str], ...] = ()
+    """Model options (name, text) set on every run whose model has them (``runner.with_model_options``)."""
 
     def scene(self, key: str) -> SceneSpec:
         return next(s for s in self.scenes if s.key == key)

@@ -22,7 +22,7 @@ import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Dict, List, Optional
+from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
@@ -46,6 +46,31 @@ def quiet():
         CONSOLE.quiet = previous
 
 
+def with_model_options(model: Any, options: Sequence[Tuple[str, str]]) -> Any:
+    """A copy of a model config with options set from text (``("specular-start", "0.2")`` sets
+    ``specular_start = 0.2``), converted to the type of the value they replace. Raises ValueError naming
+    the option when the model has no such field or the text is not of its type."""
+    model = copy.deepcopy(model)
+    for name, text in options:
+        attribute = name.replace("-", "_")
+        if not hasattr(model, attribute):
+            raise ValueError(f"{type(model).__name__} has no option {name!r}")
+        current = getattr(model, attribute)
+        if isinstance(current, bool):
+            if text.lower() not in ("true", "false"):
+                raise ValueError(f"option {name!r} is True or False, got {text!r}")
+            value: Any = text.lower() == "true"
+        elif isinstance(current, (int, float, str)):
+            try:
+                value = type(current)(text)
+            except ValueError:
+                raise ValueError(f"option {name!r} is {type(current).__name__}, got {text!r}") from None
+        else:
+            raise ValueError(f"option {name!r} holds a {type(current).__name__}: only bool, int, float and str options can be set")
+        setattr(model, attribute, value)
+    return model
+
+
 def prepare_config(
     base: TrainerConfig,
     data: Path,
@@ -57,9 +82,11 @@ def prepare_config(
     device: str = "cpu",
     seed: int = 42,
     schedule_to_budget: bool = True,
+    model_options: Sequence[Tuple[str, str]] = (),
 ) -> TrainerConfig:
-    """A copy of a method's TrainerConfig set up for one bench run."""
+    """A copy of a method's TrainerConfig set up for one bench run (``model_options``: ``with_model_options``)."""
     config = copy.deepcopy(base)
+    config.pipeline.model = with_model_options(config.pipeline.model, model_options)
     config.data = Path(data)
     config.pipeline.datamanager.data = Path(data)
     config.output_dir = Path(output_dir)

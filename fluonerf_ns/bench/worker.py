@@ -21,14 +21,14 @@ import os
 import time
 import traceback
 from pathlib import Path
-from typing import Dict, List, Optional, Tuple
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
 
 from fluonerf_ns.bench import evaluation
 from fluonerf_ns.bench.presets import TRANSFORMS, Preset, RunSpec, SceneSpec, backbone_of, method_family, method_heads
-from fluonerf_ns.bench.runner import TrainingRun, own_random_state, prepare_config
+from fluonerf_ns.bench.runner import TrainingRun, own_random_state, prepare_config, with_model_options
 
 
 def preset_from_json(data: Dict) -> Preset:
@@ -141,20 +141,21 @@ def scene_record_path(output_dir: Path, scene_key: str) -> Path:
     return Path(output_dir) / "work" / "scenes" / f"{scene_key}.json"
 
 
-def model_config_digest(method: str) -> str:
-    """A digest of the method's registered model configuration (every option and default), so that a
-    record made before a default changed is not taken for today's (sha256 of its repr, which holds no
-    addresses)."""
+def model_config_digest(method: str, model_options: Sequence[Tuple[str, str]] = ()) -> str:
+    """A digest of the method's registered model configuration (every option and default) with the
+    bench's model options set, so that a record made before a default changed, or with other options,
+    is not taken for today's (sha256 of its repr, which holds no addresses)."""
     from fluonerf_ns.method_configs.baseline_configs import ALL_CONFIGS
 
-    return hashlib.sha256(repr(ALL_CONFIGS[method].pipeline.model).encode()).hexdigest()[:16]
+    model = with_model_options(ALL_CONFIGS[method].pipeline.model, model_options)
+    return hashlib.sha256(repr(model).encode()).hexdigest()[:16]
 
 
 def run_fingerprint(preset: Preset, spec: RunSpec, seed: int) -> Dict:
     """Everything a run's result depends on: a stored record is reused only when this matches."""
     return {
         "run": dataclasses.asdict(spec),
-        "model": model_config_digest(spec.method),
+        "model": model_config_digest(spec.method, preset.model_options),
         "scene": dataclasses.asdict(preset.scene(spec.scene)),
         "rays_per_batch": preset.rays_per_batch,
         "eval_fractions": list(preset.eval_fractions),
@@ -233,6 +234,7 @@ def run_scene(
                 preset.rays_per_batch,
                 device=device,
                 seed=seed,
+                model_options=preset.model_options,
             )
             runs[spec.key] = TrainingRun(spec.key, config)
         except Exception as error:  # noqa: BLE001 - one failed run must not stop the others
