@@ -48,7 +48,7 @@ class RadianceHeadsConfig:
     fluorescence_sparsity_scale: float = 0.03
     """Structured heads, 'log' sparsity: the dye amount above which the penalty's slope falls off (measured: true fluorescence renders at 0.2-0.8, spurious amounts at 0.001-0.01)."""
     specular_start: float = SPECULAR_START
-    """Structured heads: the specular term where its MLP outputs 0 (at the start), as a fraction of a white reflector's response (> 0). ln 2 = softplus(0), measured best at the bench's 32 px; a matte start (0.02) fits the demo's 64 px training images faster but lost 2 dB on the bench's pumpkin (docs/structured_heads.md)."""
+    """Structured heads: the specular term where its MLP outputs 0 (at the start), as a fraction of a white reflector's response (> 0). ln 2 = softplus(0), the best on the bench as a whole: a matte 0.02 lifts the 64 px demo from 32.08 to 34.00 dB but costs the bench's 32 px pumpkin 2 dB; 0.2 costs woodwork 1.9 dB (docs/structured_heads.md)."""
     structured_residual: bool = False
     """Structured heads: add a per-primary residual (signed, from 0) for what the structure cannot explain: primaries from different directions, inter-reflection."""
     residual_penalty_mult: float = 1e-2
