@@ -200,6 +200,8 @@ def test_a_record_made_with_model_options_is_told_apart_from_the_defaults(tmp_pa
     assert worker.run_fingerprint(with_options, spec, 42)["model"] != worker.run_fingerprint(preset, spec, 42)["model"]
     assert worker.read_run_record(tmp_path, with_options, spec, 42) is None
     assert worker.read_run_record(tmp_path, preset, spec, 42) is not None
+    round_trip = worker.preset_from_json(json.loads(json.dumps(worker.preset_to_json(with_options))))
+    assert round_trip.model_options == (("specular-start", "0.2"),)
 
     built = Bench(preset="quick", methods=("fluonerf-cpu",), model_options={"specular-start": "0.2"}).build_preset()
     assert built.model_options == (("specular-start", "0.2"),)

@@ -39,6 +39,7 @@ def preset_from_json(data: Dict) -> Preset:
     ]
     data["runs"] = [RunSpec(**r) for r in data["runs"]]
     data["eval_fractions"] = tuple(data["eval_fractions"])
+    data["model_options"] = tuple(tuple(option) for option in data.get("model_options", ()))
     return Preset(**data)
 
 
