@@ -295,3 +295,12 @@ def test_the_demo_passes_model_options_that_ns_train_reads_into_the_model_config
     assert config.pipeline.model.specular_start == 0.02
     assert config.pipeline.model.head_type == "structured"
     assert tyro.cli(Demo, args=[]).train_command(tmp_path / "data", tmp_path / "runs")[-1] == "True"  # no options by default
+
+
+def test_the_dyes_start_absorbing_at_the_peaks_asked_for():
+    responses = PrimaryResponses.from_spectra(PRIMARIES, camera_sensitivities(), SCALE)
+    for start_nm, spacing_nm, expected_nm in ((380.0, 40.0, [380, 420, 460, 500]), (400.0, 50.0, [400, 450, 500, 550])):
+        heads = StructuredRadianceHeads(responses, geo_dim=5, direction_dim=4, num_dyes=4,
+                                        dye_absorption_start_nm=start_nm, dye_absorption_spacing_nm=spacing_nm)
+        absorption = heads.dye_spectra()["absorption"].detach().numpy()
+        assert WAVELENGTHS_NM[absorption.argmax(axis=1)].tolist() == expected_nm

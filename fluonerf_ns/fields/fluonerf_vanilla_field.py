@@ -27,7 +27,7 @@ class FluoNeRFVanillaField(Field):
         head_mlp_layer_width: width of each primary's view-dependent output branch.
         position_frequencies / direction_frequencies: positional encoding octaves (10 and 4 in NeRF).
         responses: the primaries and camera: structured heads instead of free ones (``StructuredRadianceHeads``).
-        reflectance_basis_size / reflectance_basis / num_dyes / specular_start / structured_residual: the structured heads' options.
+        reflectance_basis_size / reflectance_basis / num_dyes / dye_absorption_start_nm / dye_absorption_spacing_nm / specular_start / structured_residual: the structured heads' options.
     """
 
     def __init__(
@@ -43,6 +43,8 @@ class FluoNeRFVanillaField(Field):
         reflectance_basis_size: int = 3,
         reflectance_basis: str = "polynomial",
         num_dyes: int = 4,
+        dye_absorption_start_nm: float = 380.0,
+        dye_absorption_spacing_nm: float = 40.0,
         specular_start: float = SPECULAR_START,
         structured_residual: bool = False,
     ) -> None:
@@ -75,6 +77,8 @@ class FluoNeRFVanillaField(Field):
                 basis_size=reflectance_basis_size,
                 basis_kind=reflectance_basis,
                 num_dyes=num_dyes,
+                dye_absorption_start_nm=dye_absorption_start_nm,
+                dye_absorption_spacing_nm=dye_absorption_spacing_nm,
                 specular_start=specular_start,
                 residual=structured_residual,
                 num_primaries=num_primaries,

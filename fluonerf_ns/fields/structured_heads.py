@@ -124,6 +124,7 @@ class StructuredRadianceHeads(nn.Module):
         num_dyes: J, scene-wide fluorescent dyes (0: reflectance only, the wavelength-preserving model).
         implementation: nerfstudio MLP implementation.
         basis_kind: 'polynomial' or 'gaussian' (``smooth_basis``).
+        dye_absorption_start_nm, dye_absorption_spacing_nm: the dyes' starting absorption peaks, start + j · spacing.
         specular_start: the specular term at MLP output 0, as a fraction of a white reflector's response (> 0).
         residual: add the per-primary residual term.
         num_primaries: the field's C, checked against the responses' (None: not checked).
@@ -140,6 +141,8 @@ class StructuredRadianceHeads(nn.Module):
         num_dyes: int = 4,
         implementation: str = "torch",
         basis_kind: str = "polynomial",
+        dye_absorption_start_nm: float = 380.0,
+        dye_absorption_spacing_nm: float = 40.0,
         specular_start: float = SPECULAR_START,
         residual: bool = False,
         num_primaries: Optional[int] = None,
@@ -168,8 +171,9 @@ class StructuredRadianceHeads(nn.Module):
         self.specular = MLP(in_dim=geo_dim + direction_dim, num_layers=num_layers, layer_width=layer_width, out_dim=1,
                             activation=nn.ReLU(), out_activation=None, implementation=implementation)
         if num_dyes:
-            # dyes start as broad absorbers in the blue/violet emitting across the visible
-            ex = np.stack([np.exp(-0.5 * ((WAVELENGTHS_NM - (380.0 + 40.0 * j)) / 40.0) ** 2) for j in range(num_dyes)])
+            # dyes start as broad absorbers (380-500 nm by default) emitting across the visible
+            peaks_nm = [dye_absorption_start_nm + dye_absorption_spacing_nm * j for j in range(num_dyes)]
+            ex = np.stack([np.exp(-0.5 * ((WAVELENGTHS_NM - peak) / 40.0) ** 2) for peak in peaks_nm])
             em = np.stack([np.exp(-0.5 * ((WAVELENGTHS_NM - (480.0 + 50.0 * j)) / 50.0) ** 2) for j in range(num_dyes)])
             self.absorption_logits = nn.Parameter(torch.tensor(np.log(np.expm1(np.maximum(ex, 1e-3))), dtype=torch.float32))
             self.emission_logits = nn.Parameter(torch.tensor(np.log(np.expm1(np.maximum(em, 1e-3))), dtype=torch.float32))
