@@ -111,7 +111,7 @@ class Preset:
     device: str = "cpu"
     expected_minutes: str = ""
     model_options: Tuple[Tuple[str, str], ...] = ()
-    """Model options (name, text) set on every run whose model has them (``runner.with_model_options``)."""
+    """Model options (name, text) set on every run (``runner.with_model_options``; the CLI refuses runs whose model lacks one)."""
 
     def scene(self, key: str) -> SceneSpec:
         return next(s for s in self.scenes if s.key == key)

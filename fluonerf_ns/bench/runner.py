@@ -48,8 +48,11 @@ def quiet():
 
 def with_model_options(model: Any, options: Sequence[Tuple[str, str]]) -> Any:
     """A copy of a model config with options set from text (``("specular-start", "0.2")`` sets
-    ``specular_start = 0.2``), converted to the type of the value they replace. Raises ValueError naming
-    the option when the model has no such field or the text is not of its type."""
+    ``specular_start = 0.2``), converted to the type of the value they replace; without options, the
+    config itself. Raises ValueError naming the option when the model has no such field or the text is
+    not of its type."""
+    if not options:
+        return model
     model = copy.deepcopy(model)
     for name, text in options:
         attribute = name.replace("-", "_")

@@ -15,7 +15,13 @@ from nerfstudio.fields.base_field import Field
 
 from fluonerf_ns.fields.fluonerf_field import PRIMARY_RGB, active_primaries
 from fluonerf_ns.fields.primary_heads import PrimaryHeads
-from fluonerf_ns.fields.structured_heads import SPECULAR_START, PrimaryResponses, StructuredRadianceHeads
+from fluonerf_ns.fields.structured_heads import (
+    DYE_ABSORPTION_SPACING_NM,
+    DYE_ABSORPTION_START_NM,
+    SPECULAR_START,
+    PrimaryResponses,
+    StructuredRadianceHeads,
+)
 
 
 class FluoNeRFVanillaField(Field):
@@ -43,8 +49,8 @@ class FluoNeRFVanillaField(Field):
         reflectance_basis_size: int = 3,
         reflectance_basis: str = "polynomial",
         num_dyes: int = 4,
-        dye_absorption_start_nm: float = 380.0,
-        dye_absorption_spacing_nm: float = 40.0,
+        dye_absorption_start_nm: float = DYE_ABSORPTION_START_NM,
+        dye_absorption_spacing_nm: float = DYE_ABSORPTION_SPACING_NM,
         specular_start: float = SPECULAR_START,
         structured_residual: bool = False,
     ) -> None:

@@ -52,6 +52,9 @@ RESIDUAL_RGB = "residual_rgb"
 RESIDUAL_OUTPUT_SCALE = 0.1
 #: the specular term at MLP output 0, as a fraction of a white reflector's response: softplus(0) = ln 2
 SPECULAR_START = float(np.log(2.0))
+#: the dyes' starting absorption peaks: DYE_ABSORPTION_START_NM + j · DYE_ABSORPTION_SPACING_NM (380-500 nm for 4 dyes)
+DYE_ABSORPTION_START_NM = 380.0
+DYE_ABSORPTION_SPACING_NM = 40.0
 
 
 def smooth_basis(num_functions: int, kind: str = "polynomial", low_nm: float = 360.0, high_nm: float = 760.0) -> np.ndarray:
@@ -141,8 +144,8 @@ class StructuredRadianceHeads(nn.Module):
         num_dyes: int = 4,
         implementation: str = "torch",
         basis_kind: str = "polynomial",
-        dye_absorption_start_nm: float = 380.0,
-        dye_absorption_spacing_nm: float = 40.0,
+        dye_absorption_start_nm: float = DYE_ABSORPTION_START_NM,
+        dye_absorption_spacing_nm: float = DYE_ABSORPTION_SPACING_NM,
         specular_start: float = SPECULAR_START,
         residual: bool = False,
         num_primaries: Optional[int] = None,

@@ -16,6 +16,8 @@ import numpy as np
 import torch
 
 from fluonerf_ns.fields.structured_heads import (
+    DYE_ABSORPTION_SPACING_NM,
+    DYE_ABSORPTION_START_NM,
     FLUORESCENCE_AMOUNTS,
     FLUORESCENT_RGB,
     RESIDUAL_RGB,
@@ -47,9 +49,9 @@ class RadianceHeadsConfig:
     """Structured heads: 'l1': mult · Σ_j f_j, which also shrinks true fluorescence (at 1e-3 it suppressed it where it covers most of the image); 'log': mult · scale · Σ_j log(1 + f_j / scale), the log-sum penalty of reweighted L1 (Candès, Wakin & Boyd 2008): as strong as L1 on amounts below the scale, where fluorescence is spurious, and weaker as 1 / amount above it (docs/structured_heads.md)."""
     fluorescence_sparsity_scale: float = 0.03
     """Structured heads, 'log' sparsity: the dye amount above which the penalty's slope falls off (measured: true fluorescence renders at 0.2-0.8, spurious amounts at 0.001-0.01)."""
-    dye_absorption_start_nm: float = 380.0
+    dye_absorption_start_nm: float = DYE_ABSORPTION_START_NM
     """Structured heads: the first dye's starting absorption peak (broad, 40 nm); the others follow every dye_absorption_spacing_nm."""
-    dye_absorption_spacing_nm: float = 40.0
+    dye_absorption_spacing_nm: float = DYE_ABSORPTION_SPACING_NM
     """Structured heads: the spacing of the dyes' starting absorption peaks (the default 4 dyes start at 380, 420, 460 and 500 nm)."""
     specular_start: float = SPECULAR_START
     """Structured heads: the specular term where its MLP outputs 0 (at the start), as a fraction of a white reflector's response (> 0). ln 2 = softplus(0), the best on the bench as a whole: a matte 0.02 lifts the 64 px demo from 32.08 to 34.00 dB but costs the bench's 32 px pumpkin 2 dB; 0.2 costs woodwork 1.9 dB (docs/structured_heads.md)."""
