@@ -10,6 +10,7 @@ from fluonerf_ns.fields.structured_heads import (
     FLUORESCENCE_AMOUNTS,
     FLUORESCENT_RGB,
     PrimaryResponses,
+    StructuredHeadOptions,
     StructuredRadianceHeads,
     smooth_basis,
 )
@@ -34,7 +35,8 @@ def test_responses_are_the_integrals_of_reflectance_specular_and_dyes():
     """With the MLPs' outputs pinned, the heads' radiance equals the spectral integrals computed here in numpy."""
     sensitivities = camera_sensitivities()
     responses = PrimaryResponses.from_spectra(PRIMARIES, sensitivities, SCALE)
-    heads = StructuredRadianceHeads(responses, geo_dim=5, direction_dim=4, num_layers=2, layer_width=8, basis_size=6, num_dyes=2)
+    heads = StructuredRadianceHeads(responses, geo_dim=5, direction_dim=4, num_layers=2, layer_width=8,
+                                    options=StructuredHeadOptions(basis_size=6, num_dyes=2))
     _zeroed(heads.diffuse)  # every output 0: reflectance sigmoid(0) = 0.5, dye amounts softplus(0) = ln 2
     _zeroed(heads.specular, bias=-30.0)  # no specular (softplus(-30) ≈ 1e-13)
     with torch.no_grad():
@@ -61,7 +63,7 @@ def test_responses_are_the_integrals_of_reflectance_specular_and_dyes():
 
 def test_reflectance_only_heads_and_the_basis():
     responses = PrimaryResponses.from_spectra(PRIMARIES, camera_sensitivities(), np.ones(3))
-    heads = StructuredRadianceHeads(responses, geo_dim=5, direction_dim=4, num_dyes=0)
+    heads = StructuredRadianceHeads(responses, geo_dim=5, direction_dim=4, options=StructuredHeadOptions(num_dyes=0))
     out = heads(torch.randn(2, 3, 5), torch.randn(2, 3, 4))
     assert set(out) == {"radiance"} and torch.all(out["radiance"] >= 0)
     # 3 polynomials span {1, x, x²}: Jakob & Hanika's sigmoid-quadratic spectra
@@ -177,9 +179,9 @@ def _fit_heads(heads, target, steps=400):
 def test_the_residual_starts_at_zero_and_explains_what_the_structure_cannot():
     responses = PrimaryResponses.from_spectra(PRIMARIES, camera_sensitivities(), np.ones(3))
     torch.manual_seed(0)
-    plain = StructuredRadianceHeads(responses, geo_dim=5, direction_dim=4, num_dyes=0)
+    plain = StructuredRadianceHeads(responses, geo_dim=5, direction_dim=4, options=StructuredHeadOptions(num_dyes=0))
     torch.manual_seed(0)
-    with_residual = StructuredRadianceHeads(responses, geo_dim=5, direction_dim=4, num_dyes=0, residual=True)
+    with_residual = StructuredRadianceHeads(responses, geo_dim=5, direction_dim=4, options=StructuredHeadOptions(num_dyes=0, residual=True))
     geo, directions = torch.randn(3, 2, 5), torch.randn(3, 2, 4)
     out = with_residual(geo, directions)
     torch.testing.assert_close(out["radiance"], plain(geo, directions)["radiance"])  # the same model at the start
@@ -265,7 +267,8 @@ def test_the_heads_start_matte_with_the_specular_term_at_its_start_fraction_of_w
     responses = PrimaryResponses.from_spectra(PRIMARIES, camera_sensitivities(), SCALE)
     outputs = {}
     for start in (0.02, 0.5):
-        heads = StructuredRadianceHeads(responses, geo_dim=5, direction_dim=4, num_layers=2, layer_width=8, num_dyes=0, specular_start=start)
+        heads = StructuredRadianceHeads(responses, geo_dim=5, direction_dim=4, num_layers=2, layer_width=8,
+                                        options=StructuredHeadOptions(num_dyes=0, specular_start=start))
         _zeroed(heads.diffuse)  # reflectance sigmoid(0) = 0.5
         _zeroed(heads.specular)
         outputs[start] = heads(torch.randn(2, 3, 5), torch.randn(2, 3, 4))["radiance"][0, 0].double().detach()
@@ -273,7 +276,7 @@ def test_the_heads_start_matte_with_the_specular_term_at_its_start_fraction_of_w
     torch.testing.assert_close(outputs[0.02], (0.5 + 0.02) * white, rtol=1e-6, atol=1e-7)
     torch.testing.assert_close(outputs[0.5] - outputs[0.02], 0.48 * white, rtol=1e-6, atol=1e-7)
     with pytest.raises(ValueError, match="positive fraction of a white reflector, got 0.0"):
-        StructuredRadianceHeads(responses, geo_dim=5, direction_dim=4, specular_start=0.0)
+        StructuredHeadOptions(specular_start=0.0)
 
 
 def test_a_specular_start_that_is_not_positive_is_refused_before_training(tmp_path):
@@ -300,7 +303,33 @@ def test_the_demo_passes_model_options_that_ns_train_reads_into_the_model_config
 def test_the_dyes_start_absorbing_at_the_peaks_asked_for():
     responses = PrimaryResponses.from_spectra(PRIMARIES, camera_sensitivities(), SCALE)
     for start_nm, spacing_nm, expected_nm in ((380.0, 40.0, [380, 420, 460, 500]), (400.0, 50.0, [400, 450, 500, 550])):
-        heads = StructuredRadianceHeads(responses, geo_dim=5, direction_dim=4, num_dyes=4,
-                                        dye_absorption_start_nm=start_nm, dye_absorption_spacing_nm=spacing_nm)
+        heads = StructuredRadianceHeads(responses, geo_dim=5, direction_dim=4, options=StructuredHeadOptions(
+            num_dyes=4, dye_absorption_start_nm=start_nm, dye_absorption_spacing_nm=spacing_nm))
         absorption = heads.dye_spectra()["absorption"].detach().numpy()
         assert WAVELENGTHS_NM[absorption.argmax(axis=1)].tolist() == expected_nm
+
+
+def test_the_model_config_s_structured_options_reach_the_heads_of_both_backbones(tmp_path):
+    """Every structured-head option of the config arrives in the heads, through either field."""
+    from fluonerf_ns.method_configs.fluonerf_configs import fluonerf_vanilla_config
+
+    root = write_tiny_dataset(tmp_path / "scene")
+    options = dict(reflectance_basis_size=4, reflectance_basis="gaussian", num_dyes=3, dye_absorption_start_nm=400.0,
+                   dye_absorption_spacing_nm=50.0, specular_start=0.3, structured_residual=True)
+    expected = StructuredHeadOptions(basis_size=4, basis_kind="gaussian", num_dyes=3, dye_absorption_start_nm=400.0,
+                                     dye_absorption_spacing_nm=50.0, specular_start=0.3, residual=True)
+    nerfacto = make_pipeline(root, head_type="structured", **options).model
+    vanilla = make_pipeline(root, fluonerf_vanilla_config, head_type="structured", num_coarse_samples=8, num_importance_samples=8,
+                            **options).model
+    for heads in [nerfacto.field.structured_heads, vanilla.field_coarse.structured_heads, vanilla.field_fine.structured_heads]:
+        assert heads.options == expected
+        assert heads.basis.shape[0] == 4 and heads.num_dyes == 3 and heads.residual is not None
+    free = make_pipeline(root, num_dyes=3).model
+    assert free.field.structured_heads is None and free.structured_head_options() == StructuredHeadOptions()
+
+
+def test_a_negative_number_of_dyes_is_refused_before_training(tmp_path):
+    with pytest.raises(FluoNeRFDataError, match=r"num-dyes cannot be negative \(0 is the reflectance-only model\), got -1"):
+        make_pipeline(write_tiny_dataset(tmp_path / "scene"), head_type="structured", num_dyes=-1)
+    with pytest.raises(ValueError, match="the number of dyes cannot be negative, got -2"):
+        StructuredHeadOptions(num_dyes=-2)

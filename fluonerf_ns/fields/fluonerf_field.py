@@ -13,13 +13,7 @@ from nerfstudio.fields.base_field import get_normalized_directions
 from nerfstudio.fields.nerfacto_field import NerfactoField
 
 from fluonerf_ns.fields.primary_heads import PrimaryHeads
-from fluonerf_ns.fields.structured_heads import (
-    DYE_ABSORPTION_SPACING_NM,
-    DYE_ABSORPTION_START_NM,
-    SPECULAR_START,
-    PrimaryResponses,
-    StructuredRadianceHeads,
-)
+from fluonerf_ns.fields.structured_heads import PrimaryResponses, StructuredHeadOptions, StructuredRadianceHeads
 
 PRIMARY_RGB = "primary_rgb"
 """Field output: per-primary linear radiance [R, S, C, 3]."""
@@ -60,13 +54,7 @@ class FluoNeRFField(NerfactoField):
         hidden_dim_color: int = 64,
         implementation: str = "torch",
         responses: Optional[PrimaryResponses] = None,
-        reflectance_basis_size: int = 3,
-        reflectance_basis: str = "polynomial",
-        num_dyes: int = 4,
-        dye_absorption_start_nm: float = DYE_ABSORPTION_START_NM,
-        dye_absorption_spacing_nm: float = DYE_ABSORPTION_SPACING_NM,
-        specular_start: float = SPECULAR_START,
-        structured_residual: bool = False,
+        structured_options: StructuredHeadOptions = StructuredHeadOptions(),
         **kwargs,
     ) -> None:
         super().__init__(
@@ -89,13 +77,7 @@ class FluoNeRFField(NerfactoField):
                 direction_dim=self.direction_encoding.get_out_dim(),
                 num_layers=num_layers_color,
                 layer_width=hidden_dim_color,
-                basis_size=reflectance_basis_size,
-                basis_kind=reflectance_basis,
-                num_dyes=num_dyes,
-                dye_absorption_start_nm=dye_absorption_start_nm,
-                dye_absorption_spacing_nm=dye_absorption_spacing_nm,
-                specular_start=specular_start,
-                residual=structured_residual,
+                options=structured_options,
                 num_primaries=num_primaries,
                 implementation=implementation,
             )

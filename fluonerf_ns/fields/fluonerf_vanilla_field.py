@@ -15,13 +15,7 @@ from nerfstudio.fields.base_field import Field
 
 from fluonerf_ns.fields.fluonerf_field import PRIMARY_RGB, active_primaries
 from fluonerf_ns.fields.primary_heads import PrimaryHeads
-from fluonerf_ns.fields.structured_heads import (
-    DYE_ABSORPTION_SPACING_NM,
-    DYE_ABSORPTION_START_NM,
-    SPECULAR_START,
-    PrimaryResponses,
-    StructuredRadianceHeads,
-)
+from fluonerf_ns.fields.structured_heads import PrimaryResponses, StructuredHeadOptions, StructuredRadianceHeads
 
 
 class FluoNeRFVanillaField(Field):
@@ -33,7 +27,7 @@ class FluoNeRFVanillaField(Field):
         head_mlp_layer_width: width of each primary's view-dependent output branch.
         position_frequencies / direction_frequencies: positional encoding octaves (10 and 4 in NeRF).
         responses: the primaries and camera: structured heads instead of free ones (``StructuredRadianceHeads``).
-        reflectance_basis_size / reflectance_basis / num_dyes / dye_absorption_start_nm / dye_absorption_spacing_nm / specular_start / structured_residual: the structured heads' options.
+        structured_options: the structured heads' options (``StructuredHeadOptions``).
     """
 
     def __init__(
@@ -46,13 +40,7 @@ class FluoNeRFVanillaField(Field):
         position_frequencies: int = 10,
         direction_frequencies: int = 4,
         responses: Optional[PrimaryResponses] = None,
-        reflectance_basis_size: int = 3,
-        reflectance_basis: str = "polynomial",
-        num_dyes: int = 4,
-        dye_absorption_start_nm: float = DYE_ABSORPTION_START_NM,
-        dye_absorption_spacing_nm: float = DYE_ABSORPTION_SPACING_NM,
-        specular_start: float = SPECULAR_START,
-        structured_residual: bool = False,
+        structured_options: StructuredHeadOptions = StructuredHeadOptions(),
     ) -> None:
         super().__init__()
         self.position_encoding = NeRFEncoding(
@@ -80,13 +68,7 @@ class FluoNeRFVanillaField(Field):
                 direction_dim=self.direction_encoding.get_out_dim(),
                 num_layers=2,
                 layer_width=head_mlp_layer_width,
-                basis_size=reflectance_basis_size,
-                basis_kind=reflectance_basis,
-                num_dyes=num_dyes,
-                dye_absorption_start_nm=dye_absorption_start_nm,
-                dye_absorption_spacing_nm=dye_absorption_spacing_nm,
-                specular_start=specular_start,
-                residual=structured_residual,
+                options=structured_options,
                 num_primaries=num_primaries,
             )
         else:

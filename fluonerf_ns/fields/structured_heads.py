@@ -82,6 +82,34 @@ def smooth_basis(num_functions: int, kind: str = "polynomial", low_nm: float = 3
 
 
 @dataclass(frozen=True)
+class StructuredHeadOptions:
+    """What shapes the structured heads: one value, passed from the model's config
+    (``RadianceHeadsMixin.structured_head_options``) through either field to the heads, so that the
+    fields need not name each option."""
+
+    basis_size: int = 3
+    """B, smooth basis functions of the reflectance (``smooth_basis``)."""
+    basis_kind: str = "polynomial"
+    """'polynomial' or 'gaussian' (``smooth_basis``)."""
+    num_dyes: int = 4
+    """J, scene-wide fluorescent dyes (0: reflectance only, the wavelength-preserving model)."""
+    dye_absorption_start_nm: float = DYE_ABSORPTION_START_NM
+    """The first dye's starting absorption peak; dye j starts at start + j · spacing."""
+    dye_absorption_spacing_nm: float = DYE_ABSORPTION_SPACING_NM
+    """The spacing of the dyes' starting absorption peaks."""
+    specular_start: float = SPECULAR_START
+    """The specular term at MLP output 0, as a fraction of a white reflector's response (> 0)."""
+    residual: bool = False
+    """Add the per-primary residual term."""
+
+    def __post_init__(self) -> None:
+        if not self.specular_start > 0:
+            raise ValueError(f"the specular term starts at a positive fraction of a white reflector, got {self.specular_start}")
+        if self.num_dyes < 0:
+            raise ValueError(f"the number of dyes cannot be negative, got {self.num_dyes}")
+
+
+@dataclass(frozen=True)
 class PrimaryResponses:
     """What the structured head needs of the data set: the primaries' spectra and the camera.
 
@@ -123,13 +151,8 @@ class StructuredRadianceHeads(nn.Module):
         geo_dim: width of the density's features (view-independent terms read only these).
         direction_dim: width of the direction encoding (the specular term reads it too).
         num_layers, layer_width: the MLPs' size.
-        basis_size: B, smooth functions of the reflectance (``smooth_basis``).
-        num_dyes: J, scene-wide fluorescent dyes (0: reflectance only, the wavelength-preserving model).
+        options: the reflectance basis, the dyes, the specular start and the residual (``StructuredHeadOptions``).
         implementation: nerfstudio MLP implementation.
-        basis_kind: 'polynomial' or 'gaussian' (``smooth_basis``).
-        dye_absorption_start_nm, dye_absorption_spacing_nm: the dyes' starting absorption peaks, start + j · spacing.
-        specular_start: the specular term at MLP output 0, as a fraction of a white reflector's response (> 0).
-        residual: add the per-primary residual term.
         num_primaries: the field's C, checked against the responses' (None: not checked).
     """
 
@@ -140,26 +163,19 @@ class StructuredRadianceHeads(nn.Module):
         direction_dim: int,
         num_layers: int = 2,
         layer_width: int = 64,
-        basis_size: int = 3,
-        num_dyes: int = 4,
+        options: StructuredHeadOptions = StructuredHeadOptions(),
         implementation: str = "torch",
-        basis_kind: str = "polynomial",
-        dye_absorption_start_nm: float = DYE_ABSORPTION_START_NM,
-        dye_absorption_spacing_nm: float = DYE_ABSORPTION_SPACING_NM,
-        specular_start: float = SPECULAR_START,
-        residual: bool = False,
         num_primaries: Optional[int] = None,
     ) -> None:
         super().__init__()
         self.num_primaries = responses.camera_light.shape[0]
         if num_primaries is not None and num_primaries != self.num_primaries:
             raise ValueError(f"responses are for {self.num_primaries} primaries, the field has {num_primaries}")
-        self.num_dyes = num_dyes
-        if not specular_start > 0:
-            raise ValueError(f"the specular term starts at a positive fraction of a white reflector, got {specular_start}")
+        self.options = options
+        num_dyes = self.num_dyes = options.num_dyes
         # softplus(output + offset) = specular_start at output 0 (offset exactly 0 at the default ln 2)
-        self.specular_offset = float(np.log(np.expm1(specular_start)))
-        basis = torch.tensor(smooth_basis(basis_size, basis_kind), dtype=torch.float32)
+        self.specular_offset = float(np.log(np.expm1(options.specular_start)))
+        basis = torch.tensor(smooth_basis(options.basis_size, options.basis_kind), dtype=torch.float32)
         self.register_buffer("basis", basis, persistent=False)  # [B, N]
         camera_light = torch.tensor(responses.camera_light, dtype=torch.float32)
         self.register_buffer("camera_light", camera_light, persistent=False)  # [C, 3, N]
@@ -168,20 +184,20 @@ class StructuredRadianceHeads(nn.Module):
         self.register_buffer("camera", torch.tensor(responses.camera, dtype=torch.float32), persistent=False)  # [3, N]
         self.responses = responses
         self.log_gain = nn.Parameter(torch.zeros(3))
-        outputs = basis_size + num_dyes
+        outputs = options.basis_size + num_dyes
         self.diffuse = MLP(in_dim=geo_dim, num_layers=num_layers, layer_width=layer_width, out_dim=outputs,
                            activation=nn.ReLU(), out_activation=None, implementation=implementation)
         self.specular = MLP(in_dim=geo_dim + direction_dim, num_layers=num_layers, layer_width=layer_width, out_dim=1,
                             activation=nn.ReLU(), out_activation=None, implementation=implementation)
         if num_dyes:
             # dyes start as broad absorbers (380-500 nm by default) emitting across the visible
-            peaks_nm = [dye_absorption_start_nm + dye_absorption_spacing_nm * j for j in range(num_dyes)]
+            peaks_nm = [options.dye_absorption_start_nm + options.dye_absorption_spacing_nm * j for j in range(num_dyes)]
             ex = np.stack([np.exp(-0.5 * ((WAVELENGTHS_NM - peak) / 40.0) ** 2) for peak in peaks_nm])
             em = np.stack([np.exp(-0.5 * ((WAVELENGTHS_NM - (480.0 + 50.0 * j)) / 50.0) ** 2) for j in range(num_dyes)])
             self.absorption_logits = nn.Parameter(torch.tensor(np.log(np.expm1(np.maximum(ex, 1e-3))), dtype=torch.float32))
             self.emission_logits = nn.Parameter(torch.tensor(np.log(np.expm1(np.maximum(em, 1e-3))), dtype=torch.float32))
         self.residual = None
-        if residual:
+        if options.residual:
             self.residual = MLP(in_dim=geo_dim + direction_dim, num_layers=num_layers, layer_width=layer_width,
                                 out_dim=self.num_primaries * 3, activation=nn.ReLU(), out_activation=None, implementation=implementation)
             last = getattr(self.residual, "layers", [None])[-1]

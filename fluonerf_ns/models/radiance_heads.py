@@ -23,6 +23,7 @@ from fluonerf_ns.fields.structured_heads import (
     RESIDUAL_RGB,
     SPECULAR_START,
     PrimaryResponses,
+    StructuredHeadOptions,
     StructuredRadianceHeads,
 )
 from fluonerf_ns.lights.compose import compose
@@ -95,6 +96,8 @@ class RadianceHeadsMixin:
         """The field arguments that choose and shape its heads (both fields take the same ones); a sparsity
         penalty that cannot work is refused here, before any training."""
         config = self.config  # type: ignore[attr-defined]
+        if config.head_type == "structured" and config.num_dyes < 0:
+            raise FluoNeRFDataError(f"--pipeline.model.num-dyes cannot be negative (0 is the reflectance-only model), got {config.num_dyes}")
         if config.head_type == "structured" and not config.specular_start > 0:
             raise FluoNeRFDataError(f"--pipeline.model.specular-start must be positive (softplus never reaches 0), got {config.specular_start}")
         if config.head_type == "structured" and config.fluorescence_sparsity == "log" and not config.fluorescence_sparsity_scale > 0:
@@ -102,15 +105,21 @@ class RadianceHeadsMixin:
                 f"--pipeline.model.fluorescence-sparsity-scale must be positive for the 'log' sparsity penalty, "
                 f"got {config.fluorescence_sparsity_scale}"
             )
-        return dict(
-            responses=self.primary_responses(),
-            reflectance_basis_size=config.reflectance_basis_size,
-            reflectance_basis=config.reflectance_basis,
+        return dict(responses=self.primary_responses(), structured_options=self.structured_head_options())
+
+    def structured_head_options(self) -> StructuredHeadOptions:
+        """The config's structured-head options, as the heads take them (defaults for free heads, which ignore them)."""
+        config = self.config  # type: ignore[attr-defined]
+        if config.head_type != "structured":
+            return StructuredHeadOptions()
+        return StructuredHeadOptions(
+            basis_size=config.reflectance_basis_size,
+            basis_kind=config.reflectance_basis,
             num_dyes=config.num_dyes,
             dye_absorption_start_nm=config.dye_absorption_start_nm,
             dye_absorption_spacing_nm=config.dye_absorption_spacing_nm,
             specular_start=config.specular_start,
-            structured_residual=config.structured_residual,
+            residual=config.structured_residual,
         )
 
     def structured_heads_modules(self) -> List[StructuredRadianceHeads]:
