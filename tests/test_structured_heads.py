@@ -315,9 +315,9 @@ def test_the_model_config_s_structured_options_reach_the_heads_of_both_backbones
 
     root = write_tiny_dataset(tmp_path / "scene")
     options = dict(reflectance_basis_size=4, reflectance_basis="gaussian", num_dyes=3, dye_absorption_start_nm=400.0,
-                   dye_absorption_spacing_nm=50.0, specular_start=0.3, structured_residual=True)
+                   dye_absorption_spacing_nm=50.0, specular_start=0.3, dye_amount_start=0.2, structured_residual=True)
     expected = StructuredHeadOptions(basis_size=4, basis_kind="gaussian", num_dyes=3, dye_absorption_start_nm=400.0,
-                                     dye_absorption_spacing_nm=50.0, specular_start=0.3, residual=True)
+                                     dye_absorption_spacing_nm=50.0, specular_start=0.3, dye_amount_start=0.2, residual=True)
     nerfacto = make_pipeline(root, head_type="structured", **options).model
     vanilla = make_pipeline(root, fluonerf_vanilla_config, head_type="structured", num_coarse_samples=8, num_importance_samples=8,
                             **options).model
@@ -333,3 +333,18 @@ def test_a_negative_number_of_dyes_is_refused_before_training(tmp_path):
         make_pipeline(write_tiny_dataset(tmp_path / "scene"), head_type="structured", num_dyes=-1)
     with pytest.raises(ValueError, match="the number of dyes cannot be negative, got -2"):
         StructuredHeadOptions(num_dyes=-2)
+
+
+def test_the_dye_amounts_start_where_asked_and_a_start_that_is_not_positive_is_refused(tmp_path):
+    """At MLP output 0 every dye's amount is exactly ``dye_amount_start`` (the default ln 2 = softplus(0) adds nothing)."""
+    responses = PrimaryResponses.from_spectra(PRIMARIES, camera_sensitivities(), SCALE)
+    for start in (0.1, float(np.log(2.0))):
+        heads = StructuredRadianceHeads(responses, geo_dim=5, direction_dim=4, options=StructuredHeadOptions(num_dyes=3, dye_amount_start=start))
+        _zeroed(heads.diffuse)
+        amounts = heads(torch.randn(2, 3, 5), torch.randn(2, 3, 4))[FLUORESCENCE_AMOUNTS].double().detach()
+        torch.testing.assert_close(amounts, torch.full((2, 3, 3), start, dtype=torch.float64), rtol=1e-6, atol=1e-7)
+    assert StructuredRadianceHeads(responses, geo_dim=5, direction_dim=4).amount_offset == 0.0
+    with pytest.raises(ValueError, match="the dye amounts start at a positive value, got 0.0"):
+        StructuredHeadOptions(dye_amount_start=0.0)
+    with pytest.raises(FluoNeRFDataError, match=r"dye-amount-start must be positive \(softplus never reaches 0\), got -1.0"):
+        make_pipeline(write_tiny_dataset(tmp_path / "scene"), head_type="structured", dye_amount_start=-1.0)

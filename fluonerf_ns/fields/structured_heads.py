@@ -52,6 +52,8 @@ RESIDUAL_RGB = "residual_rgb"
 RESIDUAL_OUTPUT_SCALE = 0.1
 #: the specular term at MLP output 0, as a fraction of a white reflector's response: softplus(0) = ln 2
 SPECULAR_START = float(np.log(2.0))
+#: each dye's amount at MLP output 0: softplus(0) = ln 2
+DYE_AMOUNT_START = float(np.log(2.0))
 #: the dyes' starting absorption peaks: DYE_ABSORPTION_START_NM + j · DYE_ABSORPTION_SPACING_NM (380-500 nm for 4 dyes)
 DYE_ABSORPTION_START_NM = 380.0
 DYE_ABSORPTION_SPACING_NM = 40.0
@@ -99,12 +101,16 @@ class StructuredHeadOptions:
     """The spacing of the dyes' starting absorption peaks."""
     specular_start: float = SPECULAR_START
     """The specular term at MLP output 0, as a fraction of a white reflector's response (> 0)."""
+    dye_amount_start: float = DYE_AMOUNT_START
+    """Each dye's amount at MLP output 0 (> 0): how strongly every point fluoresces at the start."""
     residual: bool = False
     """Add the per-primary residual term."""
 
     def __post_init__(self) -> None:
         if not self.specular_start > 0:
             raise ValueError(f"the specular term starts at a positive fraction of a white reflector, got {self.specular_start}")
+        if not self.dye_amount_start > 0:
+            raise ValueError(f"the dye amounts start at a positive value, got {self.dye_amount_start}")
         if self.num_dyes < 0:
             raise ValueError(f"the number of dyes cannot be negative, got {self.num_dyes}")
 
@@ -175,6 +181,7 @@ class StructuredRadianceHeads(nn.Module):
         num_dyes = self.num_dyes = options.num_dyes
         # softplus(output + offset) = specular_start at output 0 (offset exactly 0 at the default ln 2)
         self.specular_offset = float(np.log(np.expm1(options.specular_start)))
+        self.amount_offset = float(np.log(np.expm1(options.dye_amount_start)))  # the same for the dye amounts
         basis = torch.tensor(smooth_basis(options.basis_size, options.basis_kind), dtype=torch.float32)
         self.register_buffer("basis", basis, persistent=False)  # [B, N]
         camera_light = torch.tensor(responses.camera_light, dtype=torch.float32)
@@ -248,7 +255,10 @@ class StructuredRadianceHeads(nn.Module):
             radiance = radiance + residual
             outputs[RESIDUAL_RGB] = (residual * gain).view(*shape, self.num_primaries, 3)
         if self.num_dyes:
-            amounts = self.softplus(diffuse_out[:, self.basis.shape[0] :])  # [P, J]
+            amount_logits = diffuse_out[:, self.basis.shape[0] :]
+            if self.amount_offset:  # not at the default: adding 0 would make the slice contiguous and move softplus' rounding
+                amount_logits = amount_logits + self.amount_offset
+            amounts = self.softplus(amount_logits)  # [P, J]
             spectra = self.dye_spectra()
             absorbed = spectra["absorption"] @ self.light.T * WAVELENGTH_STEP_NM  # [J, C]
             emitted = spectra["emission"] @ self.camera.T * WAVELENGTH_STEP_NM  # [J, 3]

@@ -21,6 +21,7 @@ from fluonerf_ns.fields.structured_heads import (
     FLUORESCENCE_AMOUNTS,
     FLUORESCENT_RGB,
     RESIDUAL_RGB,
+    DYE_AMOUNT_START,
     SPECULAR_START,
     PrimaryResponses,
     StructuredHeadOptions,
@@ -56,6 +57,8 @@ class RadianceHeadsConfig:
     """Structured heads: the spacing of the dyes' starting absorption peaks (the default 4 dyes start at 380, 420, 460 and 500 nm)."""
     specular_start: float = SPECULAR_START
     """Structured heads: the specular term where its MLP outputs 0 (at the start), as a fraction of a white reflector's response (> 0). ln 2 = softplus(0), the best on the bench as a whole: a matte 0.02 lifts the 64 px demo from 32.08 to 34.00 dB but costs the bench's 32 px pumpkin 2 dB; 0.2 costs woodwork 1.9 dB (docs/structured_heads.md)."""
+    dye_amount_start: float = DYE_AMOUNT_START
+    """Structured heads: each dye's amount where its MLP output is 0 (at the start; > 0). ln 2 = softplus(0): every point starts fluorescing with every dye, and training has to remove it where there is none."""
     structured_residual: bool = False
     """Structured heads: add a per-primary residual (signed, from 0) for what the structure cannot explain: primaries from different directions, inter-reflection."""
     residual_penalty_mult: float = 1e-2
@@ -98,6 +101,8 @@ class RadianceHeadsMixin:
         config = self.config  # type: ignore[attr-defined]
         if config.head_type == "structured" and config.num_dyes < 0:
             raise FluoNeRFDataError(f"--pipeline.model.num-dyes cannot be negative (0 is the reflectance-only model), got {config.num_dyes}")
+        if config.head_type == "structured" and not config.dye_amount_start > 0:
+            raise FluoNeRFDataError(f"--pipeline.model.dye-amount-start must be positive (softplus never reaches 0), got {config.dye_amount_start}")
         if config.head_type == "structured" and not config.specular_start > 0:
             raise FluoNeRFDataError(f"--pipeline.model.specular-start must be positive (softplus never reaches 0), got {config.specular_start}")
         if config.head_type == "structured" and config.fluorescence_sparsity == "log" and not config.fluorescence_sparsity_scale > 0:
@@ -119,6 +124,7 @@ class RadianceHeadsMixin:
             dye_absorption_start_nm=config.dye_absorption_start_nm,
             dye_absorption_spacing_nm=config.dye_absorption_spacing_nm,
             specular_start=config.specular_start,
+            dye_amount_start=config.dye_amount_start,
             residual=config.structured_residual,
         )
 
