@@ -54,6 +54,8 @@ RESIDUAL_OUTPUT_SCALE = 0.1
 SPECULAR_START = float(np.log(2.0))
 #: each dye's amount at MLP output 0: softplus(0) = ln 2
 DYE_AMOUNT_START = float(np.log(2.0))
+#: scene-wide dyes (a scene holds a handful)
+NUM_DYES = 4
 #: the dyes' starting absorption peaks: DYE_ABSORPTION_START_NM + j · DYE_ABSORPTION_SPACING_NM (380-500 nm for 4 dyes)
 DYE_ABSORPTION_START_NM = 380.0
 DYE_ABSORPTION_SPACING_NM = 40.0
@@ -93,7 +95,7 @@ class StructuredHeadOptions:
     """B, smooth basis functions of the reflectance (``smooth_basis``)."""
     basis_kind: str = "polynomial"
     """'polynomial' or 'gaussian' (``smooth_basis``)."""
-    num_dyes: int = 4
+    num_dyes: int = NUM_DYES
     """J, scene-wide fluorescent dyes (0: reflectance only, the wavelength-preserving model)."""
     dye_absorption_start_nm: float = DYE_ABSORPTION_START_NM
     """The first dye's starting absorption peak; dye j starts at start + j · spacing."""
@@ -157,7 +159,7 @@ class StructuredRadianceHeads(nn.Module):
         geo_dim: width of the density's features (view-independent terms read only these).
         direction_dim: width of the direction encoding (the specular term reads it too).
         num_layers, layer_width: the MLPs' size.
-        options: the reflectance basis, the dyes, the specular start and the residual (``StructuredHeadOptions``).
+        options: the reflectance basis, the dyes and where they start, the specular start and the residual (``StructuredHeadOptions``).
         implementation: nerfstudio MLP implementation.
         num_primaries: the field's C, checked against the responses' (None: not checked).
     """

@@ -18,10 +18,11 @@ import torch
 from fluonerf_ns.fields.structured_heads import (
     DYE_ABSORPTION_SPACING_NM,
     DYE_ABSORPTION_START_NM,
+    DYE_AMOUNT_START,
     FLUORESCENCE_AMOUNTS,
     FLUORESCENT_RGB,
+    NUM_DYES,
     RESIDUAL_RGB,
-    DYE_AMOUNT_START,
     SPECULAR_START,
     PrimaryResponses,
     StructuredHeadOptions,
@@ -43,7 +44,7 @@ class RadianceHeadsConfig:
     """Structured heads: smooth basis functions of each point's spectral reflectance, sigmoid(Σ β_b φ_b) (3 polynomials: Jakob & Hanika's sigmoid-quadratic spectra)."""
     reflectance_basis: Literal["polynomial", "gaussian"] = "polynomial"
     """Structured heads: Legendre polynomials over 360-760 nm, or a constant plus Gaussian bumps."""
-    num_dyes: int = 4
+    num_dyes: int = NUM_DYES
     """Structured heads: scene-wide fluorescent dyes with learned absorption and emission spectra (0: reflectance only, the wavelength-preserving model of NeRD-like relighting)."""
     fluorescence_sparsity_mult: float = 1e-3
     """Structured heads: weight of the sparsity penalty on the rendered dye amounts (fluorescence lives in few places): its slope at amount 0."""
