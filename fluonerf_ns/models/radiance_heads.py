@@ -97,20 +97,22 @@ class RadianceHeadsMixin:
         )
 
     def radiance_head_options(self) -> Dict:
-        """The field arguments that choose and shape its heads (both fields take the same ones); a sparsity
-        penalty that cannot work is refused here, before any training."""
+        """The field arguments that choose and shape its heads (both fields take the same ones); structured-head
+        options that cannot work are refused here, before any training, with the option's CLI name."""
         config = self.config  # type: ignore[attr-defined]
-        if config.head_type == "structured" and config.num_dyes < 0:
-            raise FluoNeRFDataError(f"--pipeline.model.num-dyes cannot be negative (0 is the reflectance-only model), got {config.num_dyes}")
-        if config.head_type == "structured" and not config.dye_amount_start > 0:
-            raise FluoNeRFDataError(f"--pipeline.model.dye-amount-start must be positive (softplus never reaches 0), got {config.dye_amount_start}")
-        if config.head_type == "structured" and not config.specular_start > 0:
-            raise FluoNeRFDataError(f"--pipeline.model.specular-start must be positive (softplus never reaches 0), got {config.specular_start}")
-        if config.head_type == "structured" and config.fluorescence_sparsity == "log" and not config.fluorescence_sparsity_scale > 0:
-            raise FluoNeRFDataError(
-                f"--pipeline.model.fluorescence-sparsity-scale must be positive for the 'log' sparsity penalty, "
-                f"got {config.fluorescence_sparsity_scale}"
-            )
+        if config.head_type == "structured":
+            if config.num_dyes < 0:
+                raise FluoNeRFDataError(f"--pipeline.model.num-dyes cannot be negative (0 is the reflectance-only model), got {config.num_dyes}")
+            for option in ("dye_amount_start", "specular_start"):
+                if not getattr(config, option) > 0:
+                    raise FluoNeRFDataError(
+                        f"--pipeline.model.{option.replace('_', '-')} must be positive (softplus never reaches 0), got {getattr(config, option)}"
+                    )
+            if config.fluorescence_sparsity == "log" and not config.fluorescence_sparsity_scale > 0:
+                raise FluoNeRFDataError(
+                    f"--pipeline.model.fluorescence-sparsity-scale must be positive for the 'log' sparsity penalty, "
+                    f"got {config.fluorescence_sparsity_scale}"
+                )
         return dict(responses=self.primary_responses(), structured_options=self.structured_head_options())
 
     def structured_head_options(self) -> StructuredHeadOptions:
