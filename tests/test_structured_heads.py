@@ -348,3 +348,19 @@ def test_the_dye_amounts_start_where_asked_and_a_start_that_is_not_positive_is_r
         StructuredHeadOptions(dye_amount_start=0.0)
     with pytest.raises(FluoNeRFDataError, match=r"dye-amount-start must be positive \(softplus never reaches 0\), got -1.0"):
         make_pipeline(write_tiny_dataset(tmp_path / "scene"), head_type="structured", dye_amount_start=-1.0)
+
+
+def test_the_gain_starts_where_asked_and_a_start_that_is_not_positive_is_refused(tmp_path):
+    responses = PrimaryResponses.from_spectra(PRIMARIES, camera_sensitivities(), SCALE)
+    geo, directions = torch.randn(2, 3, 5), torch.randn(2, 3, 4)
+    radiance = {}
+    for gain in (1.0, 0.25):
+        torch.manual_seed(0)
+        heads = StructuredRadianceHeads(responses, geo_dim=5, direction_dim=4, options=StructuredHeadOptions(start_gain=gain))
+        radiance[gain] = heads(geo, directions)["radiance"].detach()
+    assert torch.count_nonzero(radiance[1.0]) == radiance[1.0].numel()
+    torch.testing.assert_close(radiance[0.25], 0.25 * radiance[1.0], rtol=1e-6, atol=0.0)  # the render is linear in the gain
+    with pytest.raises(ValueError, match="the gain starts at a positive value, got 0.0"):
+        StructuredHeadOptions(start_gain=0.0)
+    with pytest.raises(FluoNeRFDataError, match=r"start-gain must be positive \(the gain is the exponential of a learned number\), got -1.0"):
+        make_pipeline(write_tiny_dataset(tmp_path / "scene"), head_type="structured", start_gain=-1.0)

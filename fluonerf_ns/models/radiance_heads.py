@@ -64,6 +64,8 @@ class RadianceHeadsConfig:
     """Structured heads: add a per-primary residual (signed, from 0) for what the structure cannot explain: primaries from different directions, inter-reflection."""
     residual_penalty_mult: float = 1e-2
     """Structured heads with a residual: weight of the L1 penalty on the rendered residual (it takes over only where it must)."""
+    start_gain: float = 1.0
+    """Structured heads: each camera channel's learned gain at the start (> 0). At 1 the heads start about ten times brighter than the bench's light stage (reflectance 0.5, the specular start and every dye's glow) and at some seeds the density is pushed away before the colours come down; 0.25 kept its six seeds within 28.9-30.0 dB (1 gave 27.0-29.9) but cost the good seeds and 1.6-1.9x the training time, and was not measured on the display (docs/structured_heads.md)."""
 
 
 def sparsity_penalty(amounts: torch.Tensor, kind: str, scale: float) -> torch.Tensor:
@@ -103,11 +105,11 @@ class RadianceHeadsMixin:
         if config.head_type == "structured":
             if config.num_dyes < 0:
                 raise FluoNeRFDataError(f"--pipeline.model.num-dyes cannot be negative (0 is the reflectance-only model), got {config.num_dyes}")
-            for option in ("dye_amount_start", "specular_start"):
+            why_positive = {"dye_amount_start": "softplus never reaches 0", "specular_start": "softplus never reaches 0",
+                            "start_gain": "the gain is the exponential of a learned number"}
+            for option, why in why_positive.items():
                 if not getattr(config, option) > 0:
-                    raise FluoNeRFDataError(
-                        f"--pipeline.model.{option.replace('_', '-')} must be positive (softplus never reaches 0), got {getattr(config, option)}"
-                    )
+                    raise FluoNeRFDataError(f"--pipeline.model.{option.replace('_', '-')} must be positive ({why}), got {getattr(config, option)}")
             if config.fluorescence_sparsity == "log" and not config.fluorescence_sparsity_scale > 0:
                 raise FluoNeRFDataError(
                     f"--pipeline.model.fluorescence-sparsity-scale must be positive for the 'log' sparsity penalty, "
@@ -127,6 +129,7 @@ class RadianceHeadsMixin:
             dye_absorption_start_nm=config.dye_absorption_start_nm,
             dye_absorption_spacing_nm=config.dye_absorption_spacing_nm,
             specular_start=config.specular_start,
+            start_gain=config.start_gain,
             dye_amount_start=config.dye_amount_start,
             residual=config.structured_residual,
         )
