@@ -65,7 +65,7 @@ class RadianceHeadsConfig:
     residual_penalty_mult: float = 1e-2
     """Structured heads with a residual: weight of the L1 penalty on the rendered residual (it takes over only where it must)."""
     start_gain: float = 1.0
-    """Structured heads: each camera channel's learned gain at the start (> 0). At 1 the heads start about ten times brighter than the bench's light stage (reflectance 0.5, the specular start and every dye's glow) and at some seeds the density is pushed away before the colours come down; 0.25 kept its six seeds within 28.9-30.0 dB (1 gave 27.0-29.9) but cost the good seeds and 1.6-1.9x the training time, and was not measured on the display (docs/structured_heads.md)."""
+    """Structured heads: each camera channel's learned gain at the start (> 0). At 1 the heads start about ten times brighter than the bench's light stage (reflectance 0.5, the specular start and every dye's glow) and at some seeds the density is pushed away before the colours come down; 0.25 kept its six seeds within 28.9-30.0 dB (1 gave 27.0-29.9) but cost the good seeds and 1.6-1.9x the training time, and on the display pumpkin it moved the failure from seed 46 to 45 (docs/structured_heads.md)."""
 
 
 def sparsity_penalty(amounts: torch.Tensor, kind: str, scale: float) -> torch.Tensor:
