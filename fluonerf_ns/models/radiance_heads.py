@@ -129,9 +129,9 @@ class RadianceHeadsMixin:
             dye_absorption_start_nm=config.dye_absorption_start_nm,
             dye_absorption_spacing_nm=config.dye_absorption_spacing_nm,
             specular_start=config.specular_start,
-            start_gain=config.start_gain,
             dye_amount_start=config.dye_amount_start,
             residual=config.structured_residual,
+            start_gain=config.start_gain,
         )
 
     def structured_heads_modules(self) -> List[StructuredRadianceHeads]:
