@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 import torch
@@ -364,3 +366,73 @@ def test_the_gain_starts_where_asked_and_a_start_that_is_not_positive_is_refused
         StructuredHeadOptions(start_gain=0.0)
     with pytest.raises(FluoNeRFDataError, match=r"start-gain must be positive \(the gain is the exponential of a learned number\), got -1.0"):
         make_pipeline(write_tiny_dataset(tmp_path / "scene"), head_type="structured", start_gain=-1.0)
+
+
+def _run_callbacks(pipe, step):
+    """The model's callbacks before a training iteration (they keep the step)."""
+    from nerfstudio.engine.callbacks import TrainingCallbackAttributes, TrainingCallbackLocation
+
+    attributes = TrainingCallbackAttributes(optimizers=None, grad_scaler=None, pipeline=pipe, trainer=None)
+    for callback in pipe.model.get_training_callbacks(attributes):
+        callback.run_callback_at_location(step, location=TrainingCallbackLocation.BEFORE_TRAIN_ITERATION)
+
+
+def _warmup_step(pipe, step, ray_bundle=None, batch=None):
+    """One training iteration's loss dict at ``step`` (of the given rays, or the next batch)."""
+    _run_callbacks(pipe, step)
+    if ray_bundle is None:
+        ray_bundle, batch = pipe.datamanager.next_train(step)
+    torch.manual_seed(step)  # the proposal sampler's jitter
+    outputs = pipe.model(copy.deepcopy(ray_bundle))
+    return pipe.model.get_loss_dict(outputs, batch, pipe.model.get_metrics_dict(outputs, batch))
+
+
+def test_the_geometry_warmup_is_the_free_heads_model_on_the_shared_density_for_its_iterations_only(tmp_path):
+    """During the warm-up its loss is exactly the rgb loss of a free-heads model with the same density and
+    heads (the same rays and samples), and its gradient reaches the density; after it the heads are not run."""
+    root = write_tiny_dataset(tmp_path / "scene")
+    warm = make_pipeline(root, head_type="structured", geometry_warmup_iterations=2)
+    free = make_pipeline(root)
+    assert warm.model.field.warmup_heads is not None and make_pipeline(root, head_type="structured").model.field.warmup_heads is None
+    shared = {key.replace("field.warmup_heads.", "field.primary_heads."): value for key, value in warm.model.state_dict().items()
+              if not key.startswith("field.structured_heads.")}
+    free.model.load_state_dict({**free.model.state_dict(), **shared})
+    warm.train(), free.train()
+    ray_bundle, batch = warm.datamanager.next_train(0)
+    loss_dict = _warmup_step(warm, 0, ray_bundle, batch)
+    torch.testing.assert_close(loss_dict["geometry_warmup_rgb_loss"], _warmup_step(free, 0, ray_bundle, batch)["rgb_loss"], rtol=1e-6, atol=0.0)
+    warm.model.zero_grad()
+    loss_dict["geometry_warmup_rgb_loss"].backward()
+    for module in (warm.model.field.warmup_heads, warm.model.field.mlp_base):
+        assert any(p.grad is not None and torch.count_nonzero(p.grad) > 0 for p in module.parameters())
+    assert "geometry_warmup_rgb_loss" in _warmup_step(warm, 1) and "geometry_warmup_rgb_loss" not in _warmup_step(warm, 2)
+    warm.model.zero_grad()
+    sum(_warmup_step(warm, 3).values()).backward()
+    assert all(p.grad is None for p in warm.model.field.warmup_heads.parameters())
+
+
+def test_the_vanilla_backbone_warms_up_both_networks(tmp_path):
+    from fluonerf_ns.method_configs.fluonerf_configs import fluonerf_vanilla_config
+    from fluonerf_ns.models.radiance_heads import WARMUP_RGB_LINEAR
+
+    pipe = make_pipeline(write_tiny_dataset(tmp_path / "scene"), fluonerf_vanilla_config, head_type="structured",
+                         geometry_warmup_iterations=1, num_coarse_samples=8, num_importance_samples=8)
+    pipe.train()
+    ray_bundle, batch = pipe.datamanager.next_train(0)
+    _run_callbacks(pipe, 0)
+    outputs = pipe.model(ray_bundle)
+    expected = pipe.model.rgb_loss(outputs, batch, WARMUP_RGB_LINEAR) + pipe.model.rgb_loss(outputs, batch, WARMUP_RGB_LINEAR + "_coarse")
+    loss_dict = pipe.model.get_loss_dict(outputs, batch)
+    torch.testing.assert_close(loss_dict["geometry_warmup_rgb_loss"], expected, rtol=0.0, atol=0.0)
+    assert "geometry_warmup_rgb_loss" not in _warmup_step(pipe, 1)
+    pipe.eval()
+    assert not any(key.startswith(WARMUP_RGB_LINEAR) for key in pipe.model(ray_bundle))
+
+
+def test_a_geometry_warmup_without_structured_heads_or_below_zero_is_refused_before_training(tmp_path):
+    root = write_tiny_dataset(tmp_path / "scene")
+    with pytest.raises(FluoNeRFDataError, match=r"geometry-warmup-iterations warms up the geometry of structured heads with free ones: "
+                                                r"head-type 'free' has no structured heads"):
+        make_pipeline(root, geometry_warmup_iterations=100)
+    with pytest.raises(FluoNeRFDataError, match=r"geometry-warmup-iterations cannot be negative \(0 is off\), got -5"):
+        make_pipeline(root, head_type="structured", geometry_warmup_iterations=-5)

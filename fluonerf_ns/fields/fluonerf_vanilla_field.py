@@ -13,7 +13,7 @@ from nerfstudio.field_components.encodings import NeRFEncoding
 from nerfstudio.field_components.mlp import MLP
 from nerfstudio.fields.base_field import Field
 
-from fluonerf_ns.fields.fluonerf_field import PRIMARY_RGB, active_primaries
+from fluonerf_ns.fields.fluonerf_field import PRIMARY_RGB, active_primaries, warmup_outputs
 from fluonerf_ns.fields.primary_heads import PrimaryHeads
 from fluonerf_ns.fields.structured_heads import PrimaryResponses, StructuredHeadOptions, StructuredRadianceHeads
 
@@ -28,6 +28,7 @@ class FluoNeRFVanillaField(Field):
         position_frequencies / direction_frequencies: positional encoding octaves (10 and 4 in NeRF).
         responses: the primaries and camera: structured heads instead of free ones (``StructuredRadianceHeads``).
         structured_options: the structured heads' options (``StructuredHeadOptions``).
+        warmup_heads: structured heads only: free heads beside them for the geometry warm-up.
     """
 
     def __init__(
@@ -41,6 +42,7 @@ class FluoNeRFVanillaField(Field):
         direction_frequencies: int = 4,
         responses: Optional[PrimaryResponses] = None,
         structured_options: StructuredHeadOptions = StructuredHeadOptions(),
+        warmup_heads: bool = False,
     ) -> None:
         super().__init__()
         self.position_encoding = NeRFEncoding(
@@ -61,6 +63,9 @@ class FluoNeRFVanillaField(Field):
         self.density_layer = nn.Linear(base_mlp_layer_width, 1)
         self.feature_layer = nn.Linear(base_mlp_layer_width, base_mlp_layer_width)
         self.structured_heads: Optional[StructuredRadianceHeads] = None
+        self.warmup_heads: Optional[PrimaryHeads] = None
+        free_head_args = dict(in_dim=base_mlp_layer_width + self.direction_encoding.get_out_dim(), num_layers=2,
+                              layer_width=head_mlp_layer_width)
         if responses is not None:
             self.structured_heads = StructuredRadianceHeads(
                 responses,
@@ -71,13 +76,10 @@ class FluoNeRFVanillaField(Field):
                 options=structured_options,
                 num_primaries=num_primaries,
             )
+            if warmup_heads:
+                self.warmup_heads = PrimaryHeads(num_primaries, **free_head_args)
         else:
-            self.primary_heads = PrimaryHeads(
-                num_primaries,
-                in_dim=base_mlp_layer_width + self.direction_encoding.get_out_dim(),
-                num_layers=2,
-                layer_width=head_mlp_layer_width,
-            )
+            self.primary_heads = PrimaryHeads(num_primaries, **free_head_args)
 
     def get_density(self, ray_samples: RaySamples) -> Tuple[Tensor, Tensor]:
         encoded = self.position_encoding(ray_samples.frustums.get_positions())
@@ -92,8 +94,8 @@ class FluoNeRFVanillaField(Field):
         structured heads: also the fluorescent part and the dye amounts)."""
         assert density_embedding is not None
         directions = self.direction_encoding(ray_samples.frustums.directions)
+        head_input = torch.cat([density_embedding, directions], dim=-1)
         if self.structured_heads is not None:
             heads = self.structured_heads(density_embedding, directions)
-            return {PRIMARY_RGB: heads.pop("radiance"), **heads}
-        head_input = torch.cat([density_embedding, directions], dim=-1)
+            return {PRIMARY_RGB: heads.pop("radiance"), **heads, **warmup_outputs(self.warmup_heads, head_input, ray_samples)}
         return {PRIMARY_RGB: self.primary_heads(head_input, active_primaries(ray_samples))}

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Dict, Type
+from typing import Dict, List, Type
 
 import numpy as np
 import torch
 
 from nerfstudio.cameras.rays import RayBundle
+from nerfstudio.engine.callbacks import TrainingCallback, TrainingCallbackAttributes
 from nerfstudio.field_components.spatial_distortions import SceneContraction
 from nerfstudio.fields.density_fields import HashMLPDensityField
 from nerfstudio.model_components.losses import distortion_loss, interlevel_loss
@@ -18,7 +19,7 @@ from nerfstudio.model_components.scene_colliders import NearFarCollider
 from nerfstudio.models.base_model import Model
 from nerfstudio.models.nerfacto import NerfactoModel, NerfactoModelConfig
 
-from fluonerf_ns.fields.fluonerf_field import DENSITY, PRIMARY_RGB, FluoNeRFField, with_active_primaries
+from fluonerf_ns.fields.fluonerf_field import DENSITY, PRIMARY_RGB, FluoNeRFField, with_active_primaries, with_warmup
 from fluonerf_ns.models.lighting import LightingMixin, LightingModelConfig, active_rays_for, refuse_unused_options
 from fluonerf_ns.models.radiance_heads import RadianceHeadsConfig, RadianceHeadsMixin
 from fluonerf_ns.models.superposition import render_primaries
@@ -124,13 +125,16 @@ class FluoNeRFModel(RadianceHeadsMixin, LightingMixin, NerfactoModel):
         self.renderer_expected_depth = DepthRenderer(method="expected")
         self.step = 0
 
+    def get_training_callbacks(self, training_callback_attributes: TrainingCallbackAttributes) -> List[TrainingCallback]:
+        return super().get_training_callbacks(training_callback_attributes) + self.geometry_warmup_callbacks()
+
     def get_outputs(self, ray_bundle: RayBundle) -> Dict[str, torch.Tensor]:
         if self.training:
             self.camera_optimizer.apply_to_raybundle(ray_bundle)
         coeffs = self.ray_coeffs(ray_bundle)
         ray_samples, weights_list, ray_samples_list = self.proposal_sampler(ray_bundle, density_fns=self.density_fns)
         active = active_rays_for(coeffs, self.training and self.config.skip_inactive_heads)
-        field_outputs = self.field(with_active_primaries(ray_samples, active))
+        field_outputs = self.field(with_warmup(with_active_primaries(ray_samples, active), self.in_geometry_warmup()))
         weights = ray_samples.get_weights(field_outputs[DENSITY])
         weights_list.append(weights)
         ray_samples_list.append(ray_samples)
@@ -138,6 +142,7 @@ class FluoNeRFModel(RadianceHeadsMixin, LightingMixin, NerfactoModel):
         primary_images = render_primaries(field_outputs[PRIMARY_RGB], weights, self.config.background_color)
         outputs = self.lighting_outputs(primary_images, coeffs)
         outputs.update(self.dye_outputs(field_outputs, weights, coeffs, self.config.background_color))
+        outputs.update(self.geometry_warmup_outputs(field_outputs, weights, coeffs, self.config.background_color))
         with torch.no_grad():
             outputs["depth"] = self.renderer_depth(weights=weights, ray_samples=ray_samples)
         outputs["expected_depth"] = self.renderer_expected_depth(weights=weights, ray_samples=ray_samples)
@@ -164,6 +169,6 @@ class FluoNeRFModel(RadianceHeadsMixin, LightingMixin, NerfactoModel):
             )
             assert metrics_dict is not None and "distortion" in metrics_dict
             loss_dict["distortion_loss"] = self.config.distortion_loss_mult * metrics_dict["distortion"]
-            self.add_structured_penalties(outputs, loss_dict)
+            self.add_structured_penalties(outputs, loss_dict, batch)
             self.camera_optimizer.get_loss_dict(loss_dict)
         return loss_dict

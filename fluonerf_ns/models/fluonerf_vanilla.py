@@ -9,17 +9,18 @@ import torch
 from torch.nn import Parameter
 
 from nerfstudio.cameras.rays import RayBundle
+from nerfstudio.engine.callbacks import TrainingCallback, TrainingCallbackAttributes
 from nerfstudio.model_components.ray_samplers import PDFSampler, UniformSampler
 from nerfstudio.model_components.renderers import AccumulationRenderer, DepthRenderer
 from nerfstudio.model_components.scene_colliders import NearFarCollider
 from nerfstudio.models.base_model import Model, ModelConfig
 
-from fluonerf_ns.fields.fluonerf_field import DENSITY, PRIMARY_RGB, with_active_primaries
+from fluonerf_ns.fields.fluonerf_field import DENSITY, PRIMARY_RGB, with_active_primaries, with_warmup
 from fluonerf_ns.fields.fluonerf_vanilla_field import FluoNeRFVanillaField
 from fluonerf_ns.fields.structured_heads import RESIDUAL_RGB
 from fluonerf_ns.lights.names import DYE_AMOUNTS
 from fluonerf_ns.models.lighting import LightingMixin, LightingModelConfig, active_rays_for
-from fluonerf_ns.models.radiance_heads import RadianceHeadsConfig, RadianceHeadsMixin
+from fluonerf_ns.models.radiance_heads import WARMUP_RGB_LINEAR, RadianceHeadsConfig, RadianceHeadsMixin
 from fluonerf_ns.models.superposition import BackgroundColor, render_primaries
 
 
@@ -72,12 +73,16 @@ class FluoNeRFVanillaModel(RadianceHeadsMixin, LightingMixin, Model):
     def get_param_groups(self) -> Dict[str, List[Parameter]]:
         return {"fields": list(self.field_coarse.parameters()) + list(self.field_fine.parameters())}
 
+    def get_training_callbacks(self, training_callback_attributes: TrainingCallbackAttributes) -> List[TrainingCallback]:
+        return super().get_training_callbacks(training_callback_attributes) + self.geometry_warmup_callbacks()
+
     def _render(self, field_module, ray_samples, coeffs, active) -> Tuple[Dict[str, torch.Tensor], torch.Tensor]:
-        field_outputs = field_module(with_active_primaries(ray_samples, active))
+        field_outputs = field_module(with_warmup(with_active_primaries(ray_samples, active), self.in_geometry_warmup()))
         weights = ray_samples.get_weights(field_outputs[DENSITY])
         primary_images = render_primaries(field_outputs[PRIMARY_RGB], weights, self.config.background_color)
         outputs = self.lighting_outputs(primary_images, coeffs)
         outputs.update(self.dye_outputs(field_outputs, weights, coeffs, self.config.background_color))
+        outputs.update(self.geometry_warmup_outputs(field_outputs, weights, coeffs, self.config.background_color))
         return outputs, weights
 
     def get_outputs(self, ray_bundle: RayBundle) -> Dict[str, torch.Tensor]:
@@ -88,6 +93,8 @@ class FluoNeRFVanillaModel(RadianceHeadsMixin, LightingMixin, Model):
         samples_pdf = self.sampler_pdf(ray_bundle, samples_uniform, weights_coarse.detach())
         outputs, weights_fine = self._render(self.field_fine, samples_pdf, coeffs, active)
         outputs["rgb_linear_coarse"] = coarse["rgb_linear"]
+        if WARMUP_RGB_LINEAR in coarse:
+            outputs[WARMUP_RGB_LINEAR + "_coarse"] = coarse[WARMUP_RGB_LINEAR]
         for penalised in (DYE_AMOUNTS, RESIDUAL_RGB):  # both networks' dyes and residuals are kept small
             if penalised in coarse:
                 outputs[penalised] = outputs[penalised] + coarse[penalised]
@@ -106,5 +113,5 @@ class FluoNeRFVanillaModel(RadianceHeadsMixin, LightingMixin, Model):
             "rgb_loss_fine": self.rgb_loss(outputs, batch, "rgb_linear"),
         }
         if self.training:
-            self.add_structured_penalties(outputs, loss_dict)
+            self.add_structured_penalties(outputs, loss_dict, batch)
         return loss_dict

@@ -28,6 +28,9 @@ from fluonerf_ns.fields.structured_heads import (
     StructuredHeadOptions,
     StructuredRadianceHeads,
 )
+from nerfstudio.engine.callbacks import TrainingCallback, TrainingCallbackLocation
+
+from fluonerf_ns.fields.fluonerf_field import WARMUP_RGB
 from fluonerf_ns.lights.compose import compose
 from fluonerf_ns.lights.errors import FluoNeRFDataError
 from fluonerf_ns.lights.names import DYE_AMOUNTS, FLUORESCENCE, FLUORESCENCE_LINEAR, FLUORESCENT_STACK
@@ -66,6 +69,15 @@ class RadianceHeadsConfig:
     """Structured heads with a residual: weight of the L1 penalty on the rendered residual (it takes over only where it must)."""
     start_gain: float = 1.0
     """Structured heads: each camera channel's learned gain at the start (> 0). At 1 the heads start about ten times brighter than the bench's light stage (reflectance 0.5, the specular start and every dye's glow) and at some seeds the density is pushed away before the colours come down; 0.25 kept its six seeds within 28.9-30.0 dB (1 gave 27.0-29.9) but cost the good seeds and 1.6-1.9x the training time, and on the display pumpkin it moved the failure from seed 46 to 45 (docs/structured_heads.md)."""
+
+    geometry_warmup_iterations: int = 0
+    """Structured heads: for this many first iterations, free per-primary heads (the paper's) train beside them on the same density and their squared error joins the loss, so that the geometry is shaped by heads that can fit each primary alone before the structured colours have come down from their start (inverse-rendering methods such as NeRFactor likewise fit a plain radiance field for the geometry first). After it they are no longer evaluated. 0: off (docs/structured_heads.md)."""
+
+
+#: the loss of the geometry warm-up's free heads, and the outputs it is computed from
+GEOMETRY_WARMUP_LOSS = "geometry_warmup_rgb_loss"
+WARMUP_RGB_LINEAR = "warmup_rgb_linear"
+"""Training output during the geometry warm-up: the free heads' render composed with the ray's light [R, 3]."""
 
 
 def sparsity_penalty(amounts: torch.Tensor, kind: str, scale: float) -> torch.Tensor:
@@ -110,12 +122,20 @@ class RadianceHeadsMixin:
             for option, why in why_positive.items():
                 if not getattr(config, option) > 0:
                     raise FluoNeRFDataError(f"--pipeline.model.{option.replace('_', '-')} must be positive ({why}), got {getattr(config, option)}")
+            if config.geometry_warmup_iterations < 0:
+                raise FluoNeRFDataError(f"--pipeline.model.geometry-warmup-iterations cannot be negative (0 is off), got {config.geometry_warmup_iterations}")
             if config.fluorescence_sparsity == "log" and not config.fluorescence_sparsity_scale > 0:
                 raise FluoNeRFDataError(
                     f"--pipeline.model.fluorescence-sparsity-scale must be positive for the 'log' sparsity penalty, "
                     f"got {config.fluorescence_sparsity_scale}"
                 )
-        return dict(responses=self.primary_responses(), structured_options=self.structured_head_options())
+        elif config.geometry_warmup_iterations:
+            raise FluoNeRFDataError(
+                "--pipeline.model.geometry-warmup-iterations warms up the geometry of structured heads with free ones: "
+                f"head-type {config.head_type!r} has no structured heads (use head-type structured, or leave it 0)"
+            )
+        warmup = config.head_type == "structured" and config.geometry_warmup_iterations > 0
+        return dict(responses=self.primary_responses(), structured_options=self.structured_head_options(), warmup_heads=warmup)
 
     def structured_head_options(self) -> StructuredHeadOptions:
         """The config's structured-head options, as the heads take them (defaults for free heads, which ignore them)."""
@@ -133,6 +153,30 @@ class RadianceHeadsMixin:
             residual=config.structured_residual,
             start_gain=config.start_gain,
         )
+
+    def geometry_warmup_callbacks(self) -> List[TrainingCallback]:
+        """Keeps the training step the geometry warm-up ends at (none without a warm-up)."""
+        if not self.config.geometry_warmup_iterations:  # type: ignore[attr-defined]
+            return []
+
+        def set_step(step: int) -> None:
+            self._warmup_step = step
+
+        return [TrainingCallback([TrainingCallbackLocation.BEFORE_TRAIN_ITERATION], set_step, update_every_num_iters=1)]
+
+    def in_geometry_warmup(self) -> bool:
+        """Whether this training iteration also trains the warm-up's free heads."""
+        iterations = self.config.geometry_warmup_iterations  # type: ignore[attr-defined]
+        return bool(iterations) and self.training and getattr(self, "_warmup_step", 0) < iterations  # type: ignore[attr-defined]
+
+    def geometry_warmup_outputs(self, field_outputs: Dict[str, torch.Tensor], weights: torch.Tensor, coeffs: torch.Tensor,
+                                background_color: BackgroundColor) -> Dict[str, torch.Tensor]:
+        """The warm-up's free heads rendered and composed with the rays' light, when the field ran them."""
+        if WARMUP_RGB not in field_outputs:
+            return {}
+        images = render_primaries(field_outputs[WARMUP_RGB], weights, background_color)
+        primaries = images / self.coeff_scale.to(images)[:, None]  # type: ignore[attr-defined]
+        return {WARMUP_RGB_LINEAR: compose(primaries, coeffs)}
 
     def structured_heads_modules(self) -> List[StructuredRadianceHeads]:
         """The model's structured heads (the vanilla backbone has two: coarse and fine)."""
@@ -190,9 +234,14 @@ class RadianceHeadsMixin:
             outputs.update(self.fluorescence_outputs(fluorescent, coeffs))
         return outputs
 
-    def add_structured_penalties(self, outputs: Dict[str, torch.Tensor], loss_dict: Dict[str, torch.Tensor]) -> None:
+    def add_structured_penalties(self, outputs: Dict[str, torch.Tensor], loss_dict: Dict[str, torch.Tensor],
+                                 batch: Optional[Dict[str, torch.Tensor]] = None) -> None:
         """The L1 penalties of the structured heads: on the rendered dye amounts (fluorescence lives in few
-        places) and on the rendered residual (it takes over only where the structure fails)."""
+        places) and on the rendered residual (it takes over only where the structure fails); during the
+        geometry warm-up, the squared error of its free heads' render(s) against ``batch``."""
+        warmups = [key for key in outputs if key.startswith(WARMUP_RGB_LINEAR)]  # the vanilla backbone's coarse one too
+        if warmups and batch is not None:
+            loss_dict[GEOMETRY_WARMUP_LOSS] = sum(self.rgb_loss(outputs, batch, key) for key in warmups)  # type: ignore[attr-defined]
         if DYE_AMOUNTS in outputs and self.config.fluorescence_sparsity_mult > 0:  # type: ignore[attr-defined]
             loss_dict["fluorescence_sparsity"] = self.config.fluorescence_sparsity_mult * sparsity_penalty(  # type: ignore[attr-defined]
                 outputs[DYE_AMOUNTS], self.config.fluorescence_sparsity, self.config.fluorescence_sparsity_scale  # type: ignore[attr-defined]
