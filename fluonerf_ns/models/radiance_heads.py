@@ -71,7 +71,7 @@ class RadianceHeadsConfig:
     """Structured heads: each camera channel's learned gain at the start (> 0). At 1 the heads start about ten times brighter than the bench's light stage (reflectance 0.5, the specular start and every dye's glow) and at some seeds the density is pushed away before the colours come down; 0.25 kept its six seeds within 28.9-30.0 dB (1 gave 27.0-29.9) but cost the good seeds and 1.6-1.9x the training time, and on the display pumpkin it moved the failure from seed 46 to 45 (docs/structured_heads.md)."""
 
     geometry_warmup_iterations: int = 0
-    """Structured heads: for this many first iterations, free per-primary heads (the paper's) train beside them on the same density and their squared error joins the loss, so that the geometry is shaped by heads that can fit each primary alone before the structured colours have come down from their start (inverse-rendering methods such as NeRFactor likewise fit a plain radiance field for the geometry first). After it they are no longer evaluated. 0: off (docs/structured_heads.md)."""
+    """Structured heads: for this many first iterations, free per-primary heads (the paper's) train beside them on the same density and their squared error joins the loss, so that the density is first shaped by heads that fit each primary on its own (inverse-rendering methods such as NeRFactor likewise fit a plain radiance field for the geometry first); after it they are no longer run. 0: off. On the bench, 300 saved every seed tried that loses the geometry without it (light stage 26.2-27.0 to 28.6-29.0 dB, display pumpkin 25.8 to 30.2) but cost the good display seeds 2-2.5 dB (docs/structured_heads.md)."""
 
 
 #: the loss of the geometry warm-up's free heads, and the outputs it is computed from
