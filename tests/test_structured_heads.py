@@ -388,8 +388,11 @@ def _warmup_step(pipe, step, ray_bundle=None, batch=None):
 
 
 def test_the_geometry_warmup_is_the_free_heads_model_on_the_shared_density_for_its_iterations_only(tmp_path):
-    """During the warm-up its loss is exactly the rgb loss of a free-heads model with the same density and
-    heads (the same rays and samples), and its gradient reaches the density; after it the heads are not run."""
+    """During the warm-up its loss is the rgb loss of a free-heads model with the same density and heads (the
+    same rays and samples, to float precision), and its gradient reaches the density; after it, and in
+    evaluation, the heads are not run; a checkpoint with them loads into a fresh model."""
+    from fluonerf_ns.models.radiance_heads import GEOMETRY_WARMUP_LOSS, WARMUP_RGB_LINEAR
+
     root = write_tiny_dataset(tmp_path / "scene")
     warm = make_pipeline(root, head_type="structured", geometry_warmup_iterations=2)
     free = make_pipeline(root)
@@ -400,20 +403,29 @@ def test_the_geometry_warmup_is_the_free_heads_model_on_the_shared_density_for_i
     warm.train(), free.train()
     ray_bundle, batch = warm.datamanager.next_train(0)
     loss_dict = _warmup_step(warm, 0, ray_bundle, batch)
-    torch.testing.assert_close(loss_dict["geometry_warmup_rgb_loss"], _warmup_step(free, 0, ray_bundle, batch)["rgb_loss"], rtol=1e-6, atol=0.0)
+    torch.testing.assert_close(loss_dict[GEOMETRY_WARMUP_LOSS], _warmup_step(free, 0, ray_bundle, batch)["rgb_loss"], rtol=1e-6, atol=0.0)
     warm.model.zero_grad()
-    loss_dict["geometry_warmup_rgb_loss"].backward()
+    loss_dict[GEOMETRY_WARMUP_LOSS].backward()
     for module in (warm.model.field.warmup_heads, warm.model.field.mlp_base):
         assert any(p.grad is not None and torch.count_nonzero(p.grad) > 0 for p in module.parameters())
-    assert "geometry_warmup_rgb_loss" in _warmup_step(warm, 1) and "geometry_warmup_rgb_loss" not in _warmup_step(warm, 2)
+    warm.eval()  # still within the warm-up's iterations: evaluation does not run its heads
+    assert not any(key.startswith(WARMUP_RGB_LINEAR) for key in warm.model(copy.deepcopy(ray_bundle)))
+    warm.train()
+    assert GEOMETRY_WARMUP_LOSS in _warmup_step(warm, 1) and GEOMETRY_WARMUP_LOSS not in _warmup_step(warm, 2)
     warm.model.zero_grad()
     sum(_warmup_step(warm, 3).values()).backward()
     assert all(p.grad is None for p in warm.model.field.warmup_heads.parameters())
+    with torch.no_grad():  # a trained head differs from a fresh one
+        warm.model.field.warmup_heads.heads[0].layers[0].weight.add_(1.0)
+    fresh = make_pipeline(root, head_type="structured", geometry_warmup_iterations=2)
+    fresh.model.load_state_dict(warm.model.state_dict(), strict=True)
+    torch.testing.assert_close(fresh.model.field.warmup_heads.heads[0].layers[0].weight, warm.model.field.warmup_heads.heads[0].layers[0].weight)
 
 
 def test_the_vanilla_backbone_warms_up_both_networks(tmp_path):
+    """Both networks get warm-up heads; the warm-up loss is the sum over the coarse and the fine render."""
     from fluonerf_ns.method_configs.fluonerf_configs import fluonerf_vanilla_config
-    from fluonerf_ns.models.radiance_heads import WARMUP_RGB_LINEAR
+    from fluonerf_ns.models.radiance_heads import GEOMETRY_WARMUP_LOSS, WARMUP_RGB_LINEAR
 
     pipe = make_pipeline(write_tiny_dataset(tmp_path / "scene"), fluonerf_vanilla_config, head_type="structured",
                          geometry_warmup_iterations=1, num_coarse_samples=8, num_importance_samples=8)
@@ -421,12 +433,16 @@ def test_the_vanilla_backbone_warms_up_both_networks(tmp_path):
     ray_bundle, batch = pipe.datamanager.next_train(0)
     _run_callbacks(pipe, 0)
     outputs = pipe.model(ray_bundle)
-    expected = pipe.model.rgb_loss(outputs, batch, WARMUP_RGB_LINEAR) + pipe.model.rgb_loss(outputs, batch, WARMUP_RGB_LINEAR + "_coarse")
+    assert {WARMUP_RGB_LINEAR, WARMUP_RGB_LINEAR + "_coarse"} <= set(outputs)
     loss_dict = pipe.model.get_loss_dict(outputs, batch)
-    torch.testing.assert_close(loss_dict["geometry_warmup_rgb_loss"], expected, rtol=0.0, atol=0.0)
-    assert "geometry_warmup_rgb_loss" not in _warmup_step(pipe, 1)
-    pipe.eval()
-    assert not any(key.startswith(WARMUP_RGB_LINEAR) for key in pipe.model(ray_bundle))
+    expected = pipe.model.rgb_loss(outputs, batch, WARMUP_RGB_LINEAR) + pipe.model.rgb_loss(outputs, batch, WARMUP_RGB_LINEAR + "_coarse")
+    torch.testing.assert_close(loss_dict[GEOMETRY_WARMUP_LOSS], expected, rtol=0.0, atol=0.0)
+    pipe.model.zero_grad()
+    loss_dict[GEOMETRY_WARMUP_LOSS].backward()
+    # the coarse network's heads learn from it (the fine network's ReLU density is still 0 at this seed's start)
+    assert any(p.grad is not None and torch.count_nonzero(p.grad) > 0 for p in pipe.model.field_coarse.warmup_heads.parameters())
+    assert pipe.model.field_fine.warmup_heads is not None
+    assert GEOMETRY_WARMUP_LOSS not in _warmup_step(pipe, 1)
 
 
 def test_a_geometry_warmup_without_structured_heads_or_below_zero_is_refused_before_training(tmp_path):

@@ -45,11 +45,11 @@ def with_warmup(ray_samples: RaySamples, warmup: bool) -> RaySamples:
     return ray_samples
 
 
-def warmup_outputs(warmup_heads: Optional[PrimaryHeads], features: Tensor, ray_samples: RaySamples) -> Dict[str, Tensor]:
-    """The warm-up heads' radiance of ``features`` (the free heads' input) when the model asked for it."""
+def warmup_outputs(warmup_heads: Optional[PrimaryHeads], ray_samples: RaySamples, *features: Tensor) -> Dict[str, Tensor]:
+    """The warm-up heads' radiance of ``features`` (concatenated: the free heads' input) when the model asked for it."""
     if warmup_heads is None or not (ray_samples.metadata or {}).get(WARMUP, False):
         return {}
-    return {WARMUP_RGB: warmup_heads(features, active_primaries(ray_samples))}
+    return {WARMUP_RGB: warmup_heads(torch.cat(features, dim=-1), active_primaries(ray_samples))}
 
 
 class FluoNeRFField(NerfactoField):
@@ -59,7 +59,8 @@ class FluoNeRFField(NerfactoField):
     structured (``StructuredRadianceHeads``: one spectral reflectance per point, specular, sparse
     fluorescence, rendered through the known primaries and camera). With ``warmup_heads``, structured
     heads get free ones beside them, which the model trains on the same density for the first
-    iterations only (the geometry warm-up, ``RadianceHeadsConfig.geometry_warmup_iterations``).
+    iterations only (the geometry warm-up, ``RadianceHeadsConfig.geometry_warmup_iterations``): pass
+    ``warmup_heads=True``.
 
     nerfstudio's ``Field.forward`` runs ``get_density`` (nerfacto's) then ``get_outputs`` (the C heads).
     There is no per-image appearance embedding: it could absorb the light of each frame and
@@ -123,9 +124,9 @@ class FluoNeRFField(NerfactoField):
         directions = get_normalized_directions(ray_samples.frustums.directions)
         encoded = self.direction_encoding(directions.reshape(-1, 3)).view(*directions.shape[:-1], -1)
         geo = density_embedding.view(*directions.shape[:-1], -1)
-        features = torch.cat([encoded, geo], dim=-1)
         if self.structured_heads is not None:
             # every primary's response comes from the same few numbers per point: nothing to skip
             heads = self.structured_heads(geo, encoded)  # radiance, and with dyes their outputs
-            return {PRIMARY_RGB: heads.pop("radiance"), **heads, **warmup_outputs(self.warmup_heads, features, ray_samples)}
+            return {PRIMARY_RGB: heads.pop("radiance"), **heads, **warmup_outputs(self.warmup_heads, ray_samples, encoded, geo)}
+        features = torch.cat([encoded, geo], dim=-1)
         return {PRIMARY_RGB: self.primary_heads(features, active_primaries(ray_samples))}

@@ -94,8 +94,8 @@ class FluoNeRFVanillaField(Field):
         structured heads: also the fluorescent part and the dye amounts)."""
         assert density_embedding is not None
         directions = self.direction_encoding(ray_samples.frustums.directions)
-        head_input = torch.cat([density_embedding, directions], dim=-1)
         if self.structured_heads is not None:
             heads = self.structured_heads(density_embedding, directions)
-            return {PRIMARY_RGB: heads.pop("radiance"), **heads, **warmup_outputs(self.warmup_heads, head_input, ray_samples)}
+            return {PRIMARY_RGB: heads.pop("radiance"), **heads, **warmup_outputs(self.warmup_heads, ray_samples, density_embedding, directions)}
+        head_input = torch.cat([density_embedding, directions], dim=-1)
         return {PRIMARY_RGB: self.primary_heads(head_input, active_primaries(ray_samples))}

@@ -15,6 +15,9 @@ from typing import Dict, List, Literal, Optional
 import numpy as np
 import torch
 
+from nerfstudio.engine.callbacks import TrainingCallback, TrainingCallbackLocation
+
+from fluonerf_ns.fields.fluonerf_field import WARMUP_RGB
 from fluonerf_ns.fields.structured_heads import (
     DYE_ABSORPTION_SPACING_NM,
     DYE_ABSORPTION_START_NM,
@@ -28,9 +31,6 @@ from fluonerf_ns.fields.structured_heads import (
     StructuredHeadOptions,
     StructuredRadianceHeads,
 )
-from nerfstudio.engine.callbacks import TrainingCallback, TrainingCallbackLocation
-
-from fluonerf_ns.fields.fluonerf_field import WARMUP_RGB
 from fluonerf_ns.lights.compose import compose
 from fluonerf_ns.lights.errors import FluoNeRFDataError
 from fluonerf_ns.lights.names import DYE_AMOUNTS, FLUORESCENCE, FLUORESCENCE_LINEAR, FLUORESCENT_STACK
@@ -71,11 +71,11 @@ class RadianceHeadsConfig:
     """Structured heads: each camera channel's learned gain at the start (> 0). At 1 the heads start about ten times brighter than the bench's light stage (reflectance 0.5, the specular start and every dye's glow) and at some seeds the density is pushed away before the colours come down; 0.25 kept its six seeds within 28.9-30.0 dB (1 gave 27.0-29.9) but cost the good seeds and 1.6-1.9x the training time, and on the display pumpkin it moved the failure from seed 46 to 45 (docs/structured_heads.md)."""
 
     geometry_warmup_iterations: int = 0
-    """Structured heads: for this many first iterations, free per-primary heads (the paper's) train beside them on the same density and their squared error joins the loss, so that the density is first shaped by heads that fit each primary on its own (inverse-rendering methods such as NeRFactor likewise fit a plain radiance field for the geometry first); after it they are no longer run. 0: off. On the bench, 300 saved every seed tried that loses the geometry without it (light stage 26.2-27.0 to 28.6-29.0 dB, display pumpkin 25.8 to 30.2) but cost the good display seeds 2-2.5 dB (docs/structured_heads.md)."""
+    """Structured heads: for this many first iterations, free per-primary heads (the paper's) train beside them on the same density and their squared error joins the loss, so that the density is first shaped by heads that fit each primary on its own (inverse-rendering methods such as NeRFactor likewise fit a plain radiance field for the geometry first); after it they are no longer run. 0: off. On the bench, 300 saved every seed tried that loses the geometry without it (light stage 26.2-27.0 to 28.6-29.0 dB, display pumpkin 25.8 to 30.2) but cost the good display seeds 0.6-3.4 dB (docs/structured_heads.md)."""
 
 
-#: the loss of the geometry warm-up's free heads, and the outputs it is computed from
 GEOMETRY_WARMUP_LOSS = "geometry_warmup_rgb_loss"
+"""Loss-dict entry during the geometry warm-up: the squared error of its free heads' render(s)."""
 WARMUP_RGB_LINEAR = "warmup_rgb_linear"
 """Training output during the geometry warm-up: the free heads' render composed with the ray's light [R, 3]."""
 
@@ -94,6 +94,9 @@ def sparsity_penalty(amounts: torch.Tensor, kind: str, scale: float) -> torch.Te
 
 class RadianceHeadsMixin:
     """Mixed into a FluoNeRF model after ``LightingMixin`` (it reads the lighting's spectra and scales)."""
+
+    _warmup_step: int = 0
+    """The training step, kept by ``geometry_warmup_callbacks`` (0 before training starts)."""
 
     def primary_responses(self) -> Optional[PrimaryResponses]:
         """The primaries and camera for structured heads (None for free heads)."""
@@ -167,7 +170,7 @@ class RadianceHeadsMixin:
     def in_geometry_warmup(self) -> bool:
         """Whether this training iteration also trains the warm-up's free heads."""
         iterations = self.config.geometry_warmup_iterations  # type: ignore[attr-defined]
-        return bool(iterations) and self.training and getattr(self, "_warmup_step", 0) < iterations  # type: ignore[attr-defined]
+        return bool(iterations) and self.training and self._warmup_step < iterations  # type: ignore[attr-defined]
 
     def geometry_warmup_outputs(self, field_outputs: Dict[str, torch.Tensor], weights: torch.Tensor, coeffs: torch.Tensor,
                                 background_color: BackgroundColor) -> Dict[str, torch.Tensor]:
@@ -235,12 +238,12 @@ class RadianceHeadsMixin:
         return outputs
 
     def add_structured_penalties(self, outputs: Dict[str, torch.Tensor], loss_dict: Dict[str, torch.Tensor],
-                                 batch: Optional[Dict[str, torch.Tensor]] = None) -> None:
+                                 batch: Dict[str, torch.Tensor]) -> None:
         """The L1 penalties of the structured heads: on the rendered dye amounts (fluorescence lives in few
         places) and on the rendered residual (it takes over only where the structure fails); during the
         geometry warm-up, the squared error of its free heads' render(s) against ``batch``."""
         warmups = [key for key in outputs if key.startswith(WARMUP_RGB_LINEAR)]  # the vanilla backbone's coarse one too
-        if warmups and batch is not None:
+        if warmups:
             loss_dict[GEOMETRY_WARMUP_LOSS] = sum(self.rgb_loss(outputs, batch, key) for key in warmups)  # type: ignore[attr-defined]
         if DYE_AMOUNTS in outputs and self.config.fluorescence_sparsity_mult > 0:  # type: ignore[attr-defined]
             loss_dict["fluorescence_sparsity"] = self.config.fluorescence_sparsity_mult * sparsity_penalty(  # type: ignore[attr-defined]
