@@ -200,9 +200,13 @@ class LightingMixin:
         """Camera RGB sRGB-encoded as is: the data set's space, where the metrics are computed."""
         return linear_to_srgb(linear * self.config.display_exposure)  # type: ignore[attr-defined]
 
+    def head_units_to_linear(self, primary_images: Tensor) -> Tensor:
+        """Per-primary images [R, C, 3] in head units (each at its primary's coefficient scale) as linear images."""
+        return primary_images / self.coeff_scale.to(primary_images)[:, None]
+
     def lighting_outputs(self, primary_images: Tensor, coeffs: Tensor) -> Dict[str, Tensor]:
         """Outputs from per-primary images [R, C, 3] in head units and the rays' coefficients [R, C]."""
-        primary_linear = primary_images / self.coeff_scale.to(primary_images)[:, None]
+        primary_linear = self.head_units_to_linear(primary_images)
         rgb_linear = compose(primary_linear, coeffs)
         outputs = {"rgb_linear": rgb_linear, "rgb": self.encode_for_display(rgb_linear, coeffs)}
         if not self.training:  # type: ignore[attr-defined]

@@ -69,7 +69,6 @@ class RadianceHeadsConfig:
     """Structured heads with a residual: weight of the L1 penalty on the rendered residual (it takes over only where it must)."""
     start_gain: float = 1.0
     """Structured heads: each camera channel's learned gain at the start (> 0). At 1 the heads start about ten times brighter than the bench's light stage (reflectance 0.5, the specular start and every dye's glow) and at some seeds the density is pushed away before the colours come down; 0.25 kept its six seeds within 28.9-30.0 dB (1 gave 27.0-29.9) but cost the good seeds and 1.6-1.9x the training time, and on the display pumpkin it moved the failure from seed 46 to 45 (docs/structured_heads.md)."""
-
     geometry_warmup_iterations: int = 0
     """Structured heads: for this many first iterations, free per-primary heads (the paper's) train beside them on the same density and their squared error joins the loss, so that the density is first shaped by heads that fit each primary on its own (inverse-rendering methods such as NeRFactor likewise fit a plain radiance field for the geometry first); after it they are no longer run. 0: off. On the bench, 300 saved every seed tried that loses the geometry without it (light stage 26.2-27.0 to 28.6-29.0 dB, display pumpkin 25.8 to 30.2) but cost the good display seeds 0.6-3.4 dB (docs/structured_heads.md)."""
 
@@ -158,7 +157,7 @@ class RadianceHeadsMixin:
         )
 
     def geometry_warmup_callbacks(self) -> List[TrainingCallback]:
-        """Keeps the training step the geometry warm-up ends at (none without a warm-up)."""
+        """A callback that keeps the training step, for the geometry warm-up to end at (none without a warm-up)."""
         if not self.config.geometry_warmup_iterations:  # type: ignore[attr-defined]
             return []
 
@@ -169,8 +168,7 @@ class RadianceHeadsMixin:
 
     def in_geometry_warmup(self) -> bool:
         """Whether this training iteration also trains the warm-up's free heads."""
-        iterations = self.config.geometry_warmup_iterations  # type: ignore[attr-defined]
-        return bool(iterations) and self.training and self._warmup_step < iterations  # type: ignore[attr-defined]
+        return self.training and self._warmup_step < self.config.geometry_warmup_iterations  # type: ignore[attr-defined]
 
     def geometry_warmup_outputs(self, field_outputs: Dict[str, torch.Tensor], weights: torch.Tensor, coeffs: torch.Tensor,
                                 background_color: BackgroundColor) -> Dict[str, torch.Tensor]:
@@ -178,8 +176,7 @@ class RadianceHeadsMixin:
         if WARMUP_RGB not in field_outputs:
             return {}
         images = render_primaries(field_outputs[WARMUP_RGB], weights, background_color)
-        primaries = images / self.coeff_scale.to(images)[:, None]  # type: ignore[attr-defined]
-        return {WARMUP_RGB_LINEAR: compose(primaries, coeffs)}
+        return {WARMUP_RGB_LINEAR: compose(self.head_units_to_linear(images), coeffs)}  # type: ignore[attr-defined]
 
     def structured_heads_modules(self) -> List[StructuredRadianceHeads]:
         """The model's structured heads (the vanilla backbone has two: coarse and fine)."""
@@ -214,7 +211,7 @@ class RadianceHeadsMixin:
 
     def fluorescence_outputs(self, fluorescent_primaries: torch.Tensor, coeffs: torch.Tensor) -> Dict[str, torch.Tensor]:
         """The learned fluorescent part of the image under the rays' light (linear and displayed)."""
-        primaries = fluorescent_primaries / self.coeff_scale.to(fluorescent_primaries)[:, None]  # type: ignore[attr-defined]
+        primaries = self.head_units_to_linear(fluorescent_primaries)  # type: ignore[attr-defined]
         linear = compose(primaries, coeffs)
         outputs = {FLUORESCENCE_LINEAR: linear, FLUORESCENCE: self.encode_for_display(linear, coeffs)}  # type: ignore[attr-defined]
         if self._return_primary_stack:  # type: ignore[attr-defined]  # the viewer's panel recomposes the physical fluorescence view from it
