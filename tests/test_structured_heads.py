@@ -443,6 +443,8 @@ def test_the_vanilla_backbone_warms_up_both_networks(tmp_path):
     assert any(p.grad is not None and torch.count_nonzero(p.grad) > 0 for p in pipe.model.field_coarse.warmup_heads.parameters())
     assert pipe.model.field_fine.warmup_heads is not None
     assert GEOMETRY_WARMUP_LOSS not in _warmup_step(pipe, 1)
+    pipe.eval()  # neither network runs its warm-up heads in evaluation
+    assert not any(key.startswith(WARMUP_RGB_LINEAR) for key in pipe.model(copy.deepcopy(ray_bundle)))
 
 
 def test_a_geometry_warmup_without_structured_heads_or_below_zero_is_refused_before_training(tmp_path):
