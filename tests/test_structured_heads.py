@@ -352,20 +352,58 @@ def test_the_dye_amounts_start_where_asked_and_a_start_that_is_not_positive_is_r
         make_pipeline(write_tiny_dataset(tmp_path / "scene"), head_type="structured", dye_amount_start=-1.0)
 
 
-def test_the_gain_starts_where_asked_and_a_start_that_is_not_positive_is_refused(tmp_path):
+def test_the_render_is_linear_in_the_gain():
     responses = PrimaryResponses.from_spectra(PRIMARIES, camera_sensitivities(), SCALE)
     geo, directions = torch.randn(2, 3, 5), torch.randn(2, 3, 4)
-    radiance = {}
-    for gain in (1.0, 0.25):
-        torch.manual_seed(0)
-        heads = StructuredRadianceHeads(responses, geo_dim=5, direction_dim=4, options=StructuredHeadOptions(start_gain=gain))
-        radiance[gain] = heads(geo, directions)["radiance"].detach()
-    assert torch.count_nonzero(radiance[1.0]) == radiance[1.0].numel()
-    torch.testing.assert_close(radiance[0.25], 0.25 * radiance[1.0], rtol=1e-6, atol=0.0)  # the render is linear in the gain
-    with pytest.raises(ValueError, match="the gain starts at a positive value, got 0.0"):
-        StructuredHeadOptions(start_gain=0.0)
-    with pytest.raises(FluoNeRFOptionError, match=r"start-gain must be positive \(the gain is the exponential of a learned number\), got -1.0"):
-        make_pipeline(write_tiny_dataset(tmp_path / "scene"), head_type="structured", start_gain=-1.0)
+    torch.manual_seed(0)
+    heads = StructuredRadianceHeads(responses, geo_dim=5, direction_dim=4)
+    start = heads(geo, directions)["radiance"].detach()
+    assert torch.count_nonzero(start) == start.numel()
+    with torch.no_grad():
+        heads.log_gain.add_(torch.log(torch.tensor([0.25, 0.5, 2.0])))
+    torch.testing.assert_close(heads(geo, directions)["radiance"].detach(), start * torch.tensor([0.25, 0.5, 2.0]), rtol=1e-6, atol=0.0)
+
+
+@pytest.mark.parametrize("backbone", ["fluonerf", "vanilla"])
+def test_the_gain_starts_on_the_data_s_scale_at_the_first_iteration_only(tmp_path, backbone):
+    """Before the first step the batch's mean prediction equals its mean pixel in every channel, and the
+    loss is that of a forward pass with the new gain; a resumed run (first step > 0) keeps its gain."""
+    from fluonerf_ns.method_configs.fluonerf_configs import fluonerf_cpu_config, fluonerf_vanilla_config
+    from fluonerf_ns.models.radiance_heads import sparsity_penalty
+
+    options = {} if backbone == "fluonerf" else {"num_coarse_samples": 8, "num_importance_samples": 8}
+    base = fluonerf_cpu_config if backbone == "fluonerf" else fluonerf_vanilla_config
+    pipe = make_pipeline(write_tiny_dataset(tmp_path / "scene"), base, head_type="structured", **options)
+    model = pipe.model
+    ray_bundle, batch = pipe.datamanager.next_train(0)
+    gains = [module.log_gain.detach().clone() for module in model.structured_heads_modules()]
+    _run_callbacks(pipe, 5)  # a resumed run: nothing changes
+    _warmup_step(pipe, 5, ray_bundle, batch)
+    for module, gain in zip(model.structured_heads_modules(), gains):
+        torch.testing.assert_close(module.log_gain.detach(), gain, rtol=0.0, atol=0.0)
+    torch.manual_seed(0)
+    before = model(copy.deepcopy(ray_bundle))["rgb_linear"].detach()
+    _run_callbacks(pipe, 0)
+    torch.manual_seed(0)
+    outputs = model(copy.deepcopy(ray_bundle))
+    loss_dict = model.get_loss_dict(outputs, batch, model.get_metrics_dict(outputs, batch))
+    pixels = batch["image"][..., :3].to(before)
+    ratio = pixels.mean(0) / before.mean(0)
+    assert float((ratio - 1.0).abs().max()) > 0.5  # the heads do not start on the images' scale
+    torch.testing.assert_close(outputs["rgb_linear"].mean(0), pixels.mean(0), rtol=1e-5, atol=0.0)
+    torch.manual_seed(0)
+    again = model(copy.deepcopy(ray_bundle))["rgb_linear"].detach()  # the same rays with the new gain
+    torch.testing.assert_close(again, outputs["rgb_linear"].detach(), rtol=1e-5, atol=1e-7)
+    for module, gain in zip(model.structured_heads_modules(), gains):
+        torch.testing.assert_close(module.log_gain.detach(), gain + torch.log(ratio), rtol=1e-5, atol=1e-6)
+    # the sparsity penalty reads the amounts in image units, so the new gain does not change what it weighs
+    gain = torch.stack([torch.exp(m.log_gain.detach()).mean() for m in model.structured_heads_modules()]).mean()
+    config = model.config
+    expected = config.fluorescence_sparsity_mult * sparsity_penalty(outputs["dye_amounts"] * gain, config.fluorescence_sparsity, config.fluorescence_sparsity_scale)
+    torch.testing.assert_close(loss_dict["fluorescence_sparsity"], expected, rtol=1e-6, atol=0.0)
+    assert float(gain) < 0.9 * float(torch.exp(gains[0]).mean()) or float(gain) > 1.1 * float(torch.exp(gains[0]).mean())
+    model.get_loss_dict(outputs, batch, model.get_metrics_dict(outputs, batch))  # acts once
+    torch.testing.assert_close(model.structured_heads_modules()[0].log_gain.detach(), gains[0] + torch.log(ratio), rtol=1e-5, atol=1e-6)
 
 
 def _run_callbacks(pipe, step):

@@ -107,12 +107,8 @@ class StructuredHeadOptions:
     """Each dye's amount at MLP output 0 (> 0): how strongly every point fluoresces at the start."""
     residual: bool = False
     """Add the per-primary residual term."""
-    start_gain: float = 1.0
-    """Every camera channel's learned gain at the start (> 0)."""
 
     def __post_init__(self) -> None:
-        if not self.start_gain > 0:
-            raise ValueError(f"the gain starts at a positive value, got {self.start_gain}")
         if not self.specular_start > 0:
             raise ValueError(f"the specular term starts at a positive fraction of a white reflector, got {self.specular_start}")
         if not self.dye_amount_start > 0:
@@ -196,7 +192,8 @@ class StructuredRadianceHeads(nn.Module):
         self.register_buffer("light", torch.tensor(responses.light, dtype=torch.float32), persistent=False)  # [C, N]
         self.register_buffer("camera", torch.tensor(responses.camera, dtype=torch.float32), persistent=False)  # [3, N]
         self.responses = responses
-        self.log_gain = nn.Parameter(torch.full((3,), float(np.log(options.start_gain))))
+        # 1 here; the model puts it on the data's scale at the first training step (RadianceHeadsMixin.gain_on_data_scale)
+        self.log_gain = nn.Parameter(torch.zeros(3))
         outputs = options.basis_size + num_dyes
         self.diffuse = MLP(in_dim=geo_dim, num_layers=num_layers, layer_width=layer_width, out_dim=outputs,
                            activation=nn.ReLU(), out_activation=None, implementation=implementation)

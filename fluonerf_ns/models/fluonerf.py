@@ -125,7 +125,7 @@ class FluoNeRFModel(RadianceHeadsMixin, LightingMixin, NerfactoModel):
         self.step = 0
 
     def get_training_callbacks(self, training_callback_attributes: TrainingCallbackAttributes) -> List[TrainingCallback]:
-        return super().get_training_callbacks(training_callback_attributes) + self.geometry_warmup_callbacks()
+        return super().get_training_callbacks(training_callback_attributes) + self.geometry_warmup_callbacks() + self.gain_start_callbacks()
 
     def get_outputs(self, ray_bundle: RayBundle) -> Dict[str, torch.Tensor]:
         if self.training:
@@ -155,6 +155,7 @@ class FluoNeRFModel(RadianceHeadsMixin, LightingMixin, NerfactoModel):
         return metrics_dict
 
     def get_loss_dict(self, outputs, batch, metrics_dict=None):
+        self.gain_on_data_scale(outputs, batch)
         loss_dict = {"rgb_loss": self.rgb_loss(outputs, batch)}
         if self.training:
             loss_dict["interlevel_loss"] = self.config.interlevel_loss_mult * interlevel_loss(

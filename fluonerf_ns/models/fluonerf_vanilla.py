@@ -73,7 +73,7 @@ class FluoNeRFVanillaModel(RadianceHeadsMixin, LightingMixin, Model):
         return {"fields": list(self.field_coarse.parameters()) + list(self.field_fine.parameters())}
 
     def get_training_callbacks(self, training_callback_attributes: TrainingCallbackAttributes) -> List[TrainingCallback]:
-        return super().get_training_callbacks(training_callback_attributes) + self.geometry_warmup_callbacks()
+        return super().get_training_callbacks(training_callback_attributes) + self.geometry_warmup_callbacks() + self.gain_start_callbacks()
 
     def get_outputs(self, ray_bundle: RayBundle) -> Dict[str, torch.Tensor]:
         coeffs = self.ray_coeffs(ray_bundle)
@@ -97,6 +97,7 @@ class FluoNeRFVanillaModel(RadianceHeadsMixin, LightingMixin, Model):
         return {"psnr_linear": self.linear_psnr(outputs, batch)}
 
     def get_loss_dict(self, outputs, batch, metrics_dict=None):
+        self.gain_on_data_scale(outputs, batch)
         # the paper's loss: squared error of coarse and fine renders, both composed with the ray's light
         loss_dict = {
             "rgb_loss_coarse": self.rgb_loss(outputs, batch, "rgb_linear_coarse"),

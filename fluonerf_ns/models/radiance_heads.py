@@ -54,11 +54,11 @@ class RadianceHeadsConfig:
     num_dyes: int = NUM_DYES
     """Structured heads: scene-wide fluorescent dyes with learned absorption and emission spectra (0: reflectance only, the wavelength-preserving model of NeRD-like relighting)."""
     fluorescence_sparsity_mult: float = 1e-3
-    """Structured heads: weight of the sparsity penalty on the rendered dye amounts (fluorescence lives in few places): its slope at amount 0."""
+    """Structured heads: weight of the sparsity penalty on the rendered dye amounts times the gain (fluorescence lives in few places): its slope at amount 0."""
     fluorescence_sparsity: Literal["log", "l1"] = "log"
     """Structured heads: the sparsity penalty on the rendered dye amounts: 'log' (mult · scale · Σ_j log(1 + f_j / scale): as strong as L1 below the scale, weaker above it) or 'l1' (mult · Σ_j f_j)."""
     fluorescence_sparsity_scale: float = 0.03
-    """Structured heads, 'log' sparsity: the dye amount above which the penalty weakens."""
+    """Structured heads, 'log' sparsity: the dye amount (in image units: times the gain) above which the penalty weakens."""
     dye_absorption_start_nm: float = DYE_ABSORPTION_START_NM
     """Structured heads: the first dye's starting absorption peak (broad, 40 nm); the others follow every dye_absorption_spacing_nm."""
     dye_absorption_spacing_nm: float = DYE_ABSORPTION_SPACING_NM
@@ -71,8 +71,6 @@ class RadianceHeadsConfig:
     """Structured heads: add a per-primary residual (signed, from 0) for what the structure cannot explain: primaries from different directions, inter-reflection."""
     residual_penalty_mult: float = 1e-2
     """Structured heads with a residual: weight of the L1 penalty on the rendered residual (it takes over only where it must)."""
-    start_gain: float = 1.0
-    """Structured heads: each camera channel's learned gain at the start (> 0)."""
     geometry_warmup_iterations: int = 0
     """Structured heads: for this many first iterations, free per-primary heads train beside them on the same density, their squared error added to the loss, so that the geometry is shaped first (0: off)."""
 
@@ -100,6 +98,8 @@ class RadianceHeadsMixin(LightingMixin):
 
     _warmup_step: int = 0
     """The training step, kept by ``geometry_warmup_callbacks`` (0 before training starts)."""
+    _gain_to_data_scale: bool = False
+    """Set before the first training iteration (``gain_start_callbacks``): ``gain_on_data_scale`` then acts once."""
 
     def primary_responses(self) -> Optional[PrimaryResponses]:
         """The primaries and camera for head types built from them (None for the others, such as free heads)."""
@@ -123,8 +123,7 @@ class RadianceHeadsMixin(LightingMixin):
         if config.head_type == "structured":
             if config.num_dyes < 0:
                 raise FluoNeRFOptionError(f"--pipeline.model.num-dyes cannot be negative (0 is the reflectance-only model), got {config.num_dyes}")
-            why_positive = {"dye_amount_start": "softplus never reaches 0", "specular_start": "softplus never reaches 0",
-                            "start_gain": "the gain is the exponential of a learned number"}
+            why_positive = {"dye_amount_start": "softplus never reaches 0", "specular_start": "softplus never reaches 0"}
             for option, why in why_positive.items():
                 if not getattr(config, option) > 0:
                     raise FluoNeRFOptionError(f"--pipeline.model.{option.replace('_', '-')} must be positive ({why}), got {getattr(config, option)}")
@@ -157,7 +156,6 @@ class RadianceHeadsMixin(LightingMixin):
             specular_start=config.specular_start,
             dye_amount_start=config.dye_amount_start,
             residual=config.structured_residual,
-            start_gain=config.start_gain,
         )
 
     def geometry_warmup_callbacks(self) -> List[TrainingCallback]:
@@ -169,6 +167,38 @@ class RadianceHeadsMixin(LightingMixin):
             self._warmup_step = step
 
         return [TrainingCallback([TrainingCallbackLocation.BEFORE_TRAIN_ITERATION], set_step, update_every_num_iters=1)]
+
+    def gain_start_callbacks(self) -> List[TrainingCallback]:
+        """Before the first training iteration (not on a resumed run), arm ``gain_on_data_scale``
+        (structured heads only: free heads have no gain)."""
+        if not self.structured_heads_modules():
+            return []
+
+        def arm(step: int) -> None:
+            self._gain_to_data_scale = True
+
+        return [TrainingCallback([TrainingCallbackLocation.BEFORE_TRAIN_ITERATION], arm, iters=(0,))]
+
+    def gain_on_data_scale(self, outputs: Dict[str, torch.Tensor], batch: Dict[str, torch.Tensor]) -> None:
+        """Once, at the first training iteration: scale every structured head's gain, per camera channel,
+        so that the batch's mean prediction equals its mean pixel, and the batch's renders with it.
+
+        A structured head starts at about ten times the images' brightness (a mid-grey reflectance, a
+        specular term and every dye); the first steps then removed that excess through the geometry
+        as much as through the colours, and at some seeds the surfaces never came back
+        (docs/structured_heads.md). Every render ``rgb_linear*`` is linear in its heads' gain, so
+        scaling it by the same ratio gives exactly the forward pass with the new gain."""
+        if not (self.training and self._gain_to_data_scale):
+            return
+        self._gain_to_data_scale = False
+        predicted = outputs["rgb_linear"].detach()
+        pixels = batch["image"][..., :3].to(predicted)
+        ratio = pixels.mean(0).clamp_min(1e-6) / predicted.mean(0).clamp_min(1e-6)
+        with torch.no_grad():
+            for module in self.structured_heads_modules():
+                module.log_gain.add_(torch.log(ratio))
+        for key in [k for k in outputs if k.startswith("rgb_linear")]:
+            outputs[key] = outputs[key] * ratio
 
     def in_geometry_warmup(self) -> bool:
         """Whether this training iteration also trains the warm-up's free heads."""
@@ -264,8 +294,11 @@ class RadianceHeadsMixin(LightingMixin):
         if warmups:
             loss_dict[GEOMETRY_WARMUP_LOSS] = sum(self.rgb_loss(outputs, batch, key) for key in warmups)
         if DYE_AMOUNTS in outputs and self.config.fluorescence_sparsity_mult > 0:
+            # on the amounts in image units (times the gain, held fixed): the gain starts on the data's scale
+            # (gain_on_data_scale), which would otherwise change what the penalty's weight and scale mean
+            gain = torch.stack([torch.exp(m.log_gain.detach()).mean() for m in self.structured_heads_modules()]).mean()
             loss_dict["fluorescence_sparsity"] = self.config.fluorescence_sparsity_mult * sparsity_penalty(
-                outputs[DYE_AMOUNTS], self.config.fluorescence_sparsity, self.config.fluorescence_sparsity_scale
+                outputs[DYE_AMOUNTS] * gain, self.config.fluorescence_sparsity, self.config.fluorescence_sparsity_scale
             )
         if RESIDUAL_RGB in outputs and self.config.residual_penalty_mult > 0:
             loss_dict["residual_penalty"] = self.config.residual_penalty_mult * outputs[RESIDUAL_RGB].mean()
