@@ -143,6 +143,7 @@ def test_learned_dyes_are_plotted_and_free_heads_have_none(tmp_path):
     dyes = learned_dyes(model, pipe.datamanager.eval_dataset.cameras[0:1])
     assert dyes.absorption.shape == dyes.emission.shape == (2, len(WAVELENGTHS_NM))
     assert np.allclose(dyes.absorption.max(1), 1.0) and np.isclose(dyes.share.sum(), 1.0)
+    assert dyes.active.tolist() == [True, True]  # an untrained model: not yet measured
     # the initial dyes: absorption peaks at 380 and 420 nm, emission at 480 and 530 nm
     assert dyes.peaks_nm == [(380.0, 480.0), (420.0, 530.0)]
     csv, png = write_dyes(dyes, tmp_path / "dyes")
@@ -163,6 +164,54 @@ def test_learned_dyes_are_plotted_and_free_heads_have_none(tmp_path):
     assert not np.allclose(vanilla_dyes.emission, coarse / coarse.max(axis=1, keepdims=True), rtol=1e-2)
     with pytest.raises(DyePlotError, match=r"this model learned no dyes: .* \(the model has head_type='free', num_dyes=4\)"):
         learned_dyes(make_pipeline(root).model)
+
+
+def test_a_dye_training_never_saw_fluoresce_renders_nothing_and_one_it_saw_fades_out_without_it():
+    from fluonerf_ns.fields.structured_heads import ACTIVE_DYE_LINEAR, DYE_PEAK_DECAY
+
+    responses = PrimaryResponses.from_spectra(PRIMARIES, camera_sensitivities(), SCALE)
+    torch.manual_seed(0)
+    heads = StructuredRadianceHeads(responses, geo_dim=5, direction_dim=4, options=StructuredHeadOptions(num_dyes=2))
+    geo, directions = torch.randn(2, 3, 5), torch.randn(2, 3, 4)
+    assert heads.active_dyes().tolist() == [True, True]  # before training measures them
+    everything = heads.eval()(geo, directions)
+    heads.record_dye_peaks(torch.tensor([2 * ACTIVE_DYE_LINEAR, 0.5 * ACTIVE_DYE_LINEAR]))
+    assert heads.active_dyes().tolist() == [True, False]
+    one = heads(geo, directions)
+    assert torch.count_nonzero(one[FLUORESCENCE_AMOUNTS][..., 1]) == 0 and torch.count_nonzero(one[FLUORESCENCE_AMOUNTS][..., 0]) > 0
+    heads.record_dye_peaks(torch.zeros(2))
+    heads.record_dye_peaks(torch.zeros(2))
+    torch.testing.assert_close(heads.dye_peak_linear[0], torch.tensor(2 * ACTIVE_DYE_LINEAR * DYE_PEAK_DECAY**2))
+    heads.record_dye_peaks(torch.tensor([0.0, 0.0]))
+    for _ in range(70):  # 0.99^73 < 0.5: the peak has faded below the threshold
+        heads.record_dye_peaks(torch.zeros(2))
+    assert heads.active_dyes().tolist() == [False, False]
+    none = heads(geo, directions)
+    assert torch.count_nonzero(none[FLUORESCENT_RGB]) == 0
+    # without dyes the radiance is the reflective part: everything's minus its fluorescence
+    torch.testing.assert_close(none["radiance"], everything["radiance"] - everything[FLUORESCENT_RGB], rtol=1e-5, atol=1e-6)
+    heads.train()
+    assert torch.count_nonzero(heads(geo, directions)[FLUORESCENT_RGB]) > 0  # training keeps every dye, so any can come back
+    assert "dye_peak_linear" in heads.state_dict()  # a trained model keeps which dyes are active
+
+
+def test_training_measures_each_dye_s_peak_in_linear_camera_values(tmp_path):
+    """The batch's recorded peak of a dye is the largest rendered fluorescence it adds to any pixel."""
+    pipe = make_pipeline(write_tiny_dataset(tmp_path / "scene"), head_type="structured", num_dyes=2)
+    model = pipe.model
+    heads = model.structured_heads_modules()[0]
+    ray_bundle, batch = pipe.datamanager.next_train(0)
+    model.train()
+    outputs = model(copy.deepcopy(ray_bundle))
+    coeffs = model.ray_coeffs(ray_bundle)
+    measured = heads.dye_peak_linear.clone()
+    absorbed, emitted = heads.dye_responses()
+    for j in range(2):  # each dye alone, by the formula of the fluorescent term
+        amounts = outputs["dye_amounts"].detach()[:, j : j + 1]
+        per_primary = amounts[:, :, None] * absorbed[j][None, :, None] * emitted[j][None, None, :] * torch.exp(heads.log_gain)
+        linear = compose(model.head_units_to_linear(per_primary), coeffs)  # [R, 3]
+        torch.testing.assert_close(measured[j], linear.max() * model.config.display_exposure, rtol=1e-4, atol=0.0)
+    assert model.active_dye_count() == int((measured >= 1e-3).sum())
 
 
 def _fit_heads(heads, target, steps=400):

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import contextlib
 from dataclasses import dataclass
-from typing import Dict, Iterator, Optional
+from typing import Dict, Iterator, Optional, Tuple
 
 import numpy as np
 import torch
@@ -56,6 +56,11 @@ SPECULAR_START = float(np.log(2.0))
 DYE_AMOUNT_START = float(np.log(2.0))
 #: scene-wide dyes (a scene holds a handful)
 NUM_DYES = 4
+#: a dye is active while its fluorescence, at its strongest pixel of recent training batches, reaches this
+#: linear camera value (after the display exposure): about a quarter of an 8-bit sRGB step at mid-grey
+ACTIVE_DYE_LINEAR = 1e-3
+#: each training step keeps this fraction of a dye's peak (the peak then fades by 1/e in 100 steps without it)
+DYE_PEAK_DECAY = 0.99
 #: the dyes' starting absorption peaks: DYE_ABSORPTION_START_NM + j · DYE_ABSORPTION_SPACING_NM (380-500 nm for 4 dyes)
 DYE_ABSORPTION_START_NM = 380.0
 DYE_ABSORPTION_SPACING_NM = 40.0
@@ -199,6 +204,8 @@ class StructuredRadianceHeads(nn.Module):
                            activation=nn.ReLU(), out_activation=None, implementation=implementation)
         self.specular = MLP(in_dim=geo_dim + direction_dim, num_layers=num_layers, layer_width=layer_width, out_dim=1,
                             activation=nn.ReLU(), out_activation=None, implementation=implementation)
+        # each dye's recent peak fluorescence (``record_dye_peaks``); inf until training measures it: active
+        self.register_buffer("dye_peak_linear", torch.full((num_dyes,), float("inf")))
         if num_dyes:
             # dyes start as broad absorbers (380-500 nm by default) emitting across the visible
             peaks_nm = [options.dye_absorption_start_nm + options.dye_absorption_spacing_nm * j for j in range(num_dyes)]
@@ -235,6 +242,25 @@ class StructuredRadianceHeads(nn.Module):
         finally:
             self._set_lights(self.responses)
 
+    def active_dyes(self) -> Tensor:
+        """[J] bool: the dyes whose fluorescence training saw reach ``ACTIVE_DYE_LINEAR`` recently."""
+        return self.dye_peak_linear >= ACTIVE_DYE_LINEAR
+
+    @torch.no_grad()
+    def record_dye_peaks(self, peaks_linear: Tensor) -> None:
+        """Fold one training batch's per-dye peak fluorescence [J] (linear, after the display exposure)
+        into the decaying peaks that ``active_dyes`` reads."""
+        held = torch.where(torch.isinf(self.dye_peak_linear), torch.zeros_like(self.dye_peak_linear), self.dye_peak_linear * DYE_PEAK_DECAY)
+        self.dye_peak_linear.copy_(torch.maximum(held, peaks_linear.to(held)))
+
+    def dye_responses(self) -> Tuple[Tensor, Tensor]:
+        """Each dye's absorbed light per primary [J, C] and its emission's share per camera channel [J, 3]
+        (summing to 1: the amount carries the scale), in head units before the gain."""
+        spectra = self.dye_spectra()
+        absorbed = spectra["absorption"] @ self.light.T * WAVELENGTH_STEP_NM  # [J, C]
+        emitted = spectra["emission"] @ self.camera.T * WAVELENGTH_STEP_NM  # [J, 3]
+        return absorbed, emitted / emitted.sum(-1, keepdim=True).clamp_min(1e-8)
+
     def dye_spectra(self) -> Dict[str, Tensor]:
         """The dyes' absorption and emission spectra [J, N] (non-negative), for plots."""
         if not self.num_dyes:
@@ -262,12 +288,16 @@ class StructuredRadianceHeads(nn.Module):
             if self.amount_offset:  # not at the default: adding 0 would make the slice contiguous and move softplus' rounding
                 amount_logits = amount_logits + self.amount_offset
             amounts = self.softplus(amount_logits)  # [P, J]
-            spectra = self.dye_spectra()
-            absorbed = spectra["absorption"] @ self.light.T * WAVELENGTH_STEP_NM  # [J, C]
-            emitted = spectra["emission"] @ self.camera.T * WAVELENGTH_STEP_NM  # [J, 3]
-            emitted = emitted / emitted.sum(-1, keepdim=True).clamp_min(1e-8)  # the amount carries the scale
-            fluorescent = torch.einsum("pj,jc,jk->pck", amounts, absorbed, emitted)
-            radiance = radiance + fluorescent
+            active = None if self.training else self.active_dyes()  # training keeps every dye, so any can come back
+            if active is not None and not bool(active.any()):  # a scene without fluorescence: no fluorescence work
+                amounts = torch.zeros_like(amounts)
+                fluorescent = radiance.new_zeros(radiance.shape)
+            else:
+                if active is not None and not bool(active.all()):
+                    amounts = amounts * active.to(amounts)
+                absorbed, emitted = self.dye_responses()
+                fluorescent = torch.einsum("pj,jc,jk->pck", amounts, absorbed, emitted)
+                radiance = radiance + fluorescent
             outputs[FLUORESCENT_RGB] = (fluorescent * gain).view(*shape, self.num_primaries, 3)
             outputs[FLUORESCENCE_AMOUNTS] = amounts.view(*shape, self.num_dyes)
         outputs["radiance"] = (radiance * gain).view(*shape, self.num_primaries, 3)

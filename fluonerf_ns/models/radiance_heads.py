@@ -280,10 +280,30 @@ class RadianceHeadsMixin(LightingMixin):
         if FLUORESCENCE_AMOUNTS not in field_outputs:
             return outputs
         outputs[DYE_AMOUNTS] = torch.sum(weights * field_outputs[FLUORESCENCE_AMOUNTS], dim=-2)
+        if self.training:
+            self.record_dye_peaks(outputs[DYE_AMOUNTS].detach(), coeffs)
         if not self.training:
             fluorescent = render_primaries(field_outputs[FLUORESCENT_RGB], weights, background_color)
             outputs.update(self.fluorescence_outputs(fluorescent, coeffs))
         return outputs
+
+    @torch.no_grad()
+    def record_dye_peaks(self, amounts: torch.Tensor, coeffs: torch.Tensor) -> None:
+        """Each dye's strongest fluorescence in this training batch (rendered amounts [R, J] under the rays'
+        light [R, C], as linear camera values after the display exposure) into the heads' decaying peaks,
+        which say which dyes are active (``StructuredRadianceHeads.active_dyes``). The vanilla backbone's
+        coarse and fine heads both take the batch's peaks."""
+        for module in self.structured_heads_modules():
+            absorbed, emitted = module.dye_responses()
+            light = (coeffs / self.coeff_scale.to(coeffs)) @ absorbed.T.to(coeffs)  # [R, J]
+            gain = torch.exp(module.log_gain).to(coeffs)
+            linear = (amounts * light)[..., None] * emitted.to(coeffs) * gain * self.config.display_exposure  # [R, J, 3]
+            module.record_dye_peaks(linear.amax(dim=(0, 2)))
+
+    def active_dye_count(self) -> int:
+        """How many of the learned dyes are active (0: the scene shows no fluorescence the model needs)."""
+        modules = self.structured_heads_modules()
+        return int(modules[-1].active_dyes().sum()) if modules and modules[-1].num_dyes else 0
 
     def add_structured_penalties(self, outputs: Dict[str, torch.Tensor], loss_dict: Dict[str, torch.Tensor],
                                  batch: Dict[str, torch.Tensor]) -> None:

@@ -34,7 +34,9 @@ class LearnedDyes:
     absorption: np.ndarray
     emission: np.ndarray
     share: np.ndarray
-    """[J] fraction of the rendered dye amounts in the views measured (sums to 1)."""
+    """[J] fraction of the rendered dye amounts in the views measured (sums to 1; 0 for inactive dyes)."""
+    active: np.ndarray
+    """[J] bool: the dyes training found fluorescence for (``StructuredRadianceHeads.active_dyes``); the others render nothing."""
 
     @property
     def peaks_nm(self) -> List[tuple]:
@@ -59,9 +61,10 @@ def learned_dyes(model, cameras=None) -> LearnedDyes:
             outputs = model.get_outputs_for_camera(cameras[index : index + 1])
             amounts += outputs[DYE_AMOUNTS].reshape(-1, heads.num_dyes).double().sum(0).cpu().numpy()
     # a dye's contribution is its amount times its absorbed and emitted light; report the amounts' share
-    share = amounts / amounts.sum() if amounts.sum() > 0 else np.full(heads.num_dyes, 1.0 / heads.num_dyes)
+    active = heads.active_dyes().cpu().numpy()
+    share = amounts / amounts.sum() if amounts.sum() > 0 else np.zeros(heads.num_dyes)
     peak = lambda s: s / np.maximum(s.max(axis=1, keepdims=True), 1e-12)  # noqa: E731
-    return LearnedDyes(peak(spectra["absorption"]), peak(spectra["emission"]), share)
+    return LearnedDyes(peak(spectra["absorption"]), peak(spectra["emission"]), share, active)
 
 
 def write_dyes(dyes: LearnedDyes, output_dir: Path) -> List[Path]:
@@ -83,7 +86,8 @@ def write_dyes(dyes: LearnedDyes, output_dir: Path) -> List[Path]:
         axis.plot(WAVELENGTHS_NM, dyes.absorption[j], color="tab:blue", label="absorption")
         axis.plot(WAVELENGTHS_NM, dyes.emission[j], color="tab:red", label="emission")
         absorb, emit = dyes.peaks_nm[j]
-        axis.set_title(f"dye {j}: {dyes.share[j]:.0%} of amounts\npeaks {absorb:.0f} → {emit:.0f} nm", fontsize=9)
+        state = f"{dyes.share[j]:.0%} of amounts" if dyes.active[j] else "inactive"
+        axis.set_title(f"dye {j}: {state}\npeaks {absorb:.0f} → {emit:.0f} nm", fontsize=9)
         axis.set_xlabel("wavelength (nm)")
     axes[0][0].set_ylabel("relative")
     axes[0][0].legend(fontsize=8)
@@ -116,8 +120,10 @@ class DyesCommand:
         count = len(cameras) if self.views is None else min(self.views, len(cameras))
         dyes = learned_dyes(pipeline.model, cameras[:count])
         written = write_dyes(dyes, self.output_dir)
+        print(f"{int(dyes.active.sum())} of {len(dyes.active)} dyes active")
         for j, ((absorb, emit), share) in enumerate(zip(dyes.peaks_nm, dyes.share)):
-            print(f"dye {j}: absorbs at {absorb:.0f} nm, emits at {emit:.0f} nm, {share:.1%} of the amounts")
+            state = f"{share:.1%} of the amounts" if dyes.active[j] else "inactive: renders nothing"
+            print(f"dye {j}: absorbs at {absorb:.0f} nm, emits at {emit:.0f} nm, {state}")
         print("wrote " + ", ".join(str(p) for p in written))
         return written
 
