@@ -50,8 +50,8 @@ def test_every_light_form(context, tmp_path):
     named = parse_light("D65", context)
     assert np.allclose(named.spectrum, named_light("D65"))
     led = parse_light("led:450:20", context)
-    assert led.family == "led" and led.params == (450.0, 20.0) and np.allclose(led.spectrum, single_led(450, 20))
-    assert parse_light("blackbody:3000K", context).params == (3000.0,)
+    assert led.family == "led" and led.params == {"peak_nm": 450.0, "half_width_nm": 20.0} and np.allclose(led.spectrum, single_led(450, 20))
+    assert parse_light("blackbody:3000K", context).params == {"temperature_K": 3000.0}
     scaled = parse_light("warm=blackbody:3000*0.5", context)
     assert scaled.label == "warm" and scaled.scale == 0.5 and np.allclose(scaled.spectrum, 0.5 * blackbody(3000))
     assert np.allclose(parse_light("0.2,0.5,0.3*2", context).coeffs, [0.4, 1.0, 0.6])
@@ -119,10 +119,10 @@ def test_fitting_uses_the_fit_config(context):
 def test_parametric_lights_interpolate_their_parameters(context):
     start, end = parse_light("led:420", context), parse_light("led:660", context)
     middle = interpolate(start, end, 0.5, context)
-    assert middle.family == "led" and middle.params == (540.0, 12.0)
+    assert middle.family == "led" and middle.params == {"peak_nm": 540.0, "half_width_nm": 12.0}
     assert np.allclose(middle.spectrum, single_led(540))  # a sweep, not a cross-fade
     warm = interpolate(parse_light("blackbody:2000", context), parse_light("blackbody:9000*3", context), 0.25, context)
-    assert warm.params == (3750.0,) and np.isclose(warm.scale, 1.5)
+    assert warm.params == {"temperature_K": 3750.0} and np.isclose(warm.scale, 1.5)
     assert np.allclose(warm.spectrum, 1.5 * blackbody(3750))
 
 
@@ -142,11 +142,11 @@ def test_lights_at_holds_the_ends_and_interpolates_between(context):
 
 def test_sweeps(context):
     keys, label = parse_sweep("led:380:700", context)
-    assert label == "sweep_led_380_700" and [k.light.params[0] for k in keys] == [380.0, 700.0]
+    assert label == "sweep_led_380_700" and [k.light.params["peak_nm"] for k in keys] == [380.0, 700.0]
     lights = lights_at(keys, sweep_positions(5), context)
-    assert [l.params[0] for l in lights] == [380.0, 460.0, 540.0, 620.0, 700.0]
+    assert [l.params["peak_nm"] for l in lights] == [380.0, 460.0, 540.0, 620.0, 700.0]
     keys, _ = parse_sweep("led:400:600:30", context)
-    assert keys[0].light.params == (400.0, 30.0)
+    assert keys[0].light.params == {"peak_nm": 400.0, "half_width_nm": 30.0}
     keys, label = parse_sweep("day=D65~A~blackbody:3000", context)
     assert label == "day" and [k.position for k in keys] == [0.0, 0.5, 1.0]
     for bad in ["led:400", "blackbody:1:2:3", "cie:1:2", "D65~"]:
@@ -173,7 +173,7 @@ def test_camera_path_json_light_sources(context):
     }
     context_dir = Path(".")
     keys = camera_path_light_keys(path, context, context_dir)
-    assert [(k.position, k.light.params) for k in keys] == [(0.0, (2000.0,)), (1.0, (9000.0,))]
+    assert [(k.position, k.light.params) for k in keys] == [(0.0, {"temperature_K": 2000.0}), (1.0, {"temperature_K": 9000.0})]
     path["camera_path"][5]["light"] = [0, 1, 0]
     path["light_keyframes"] = [{"light": "D65", "time": 0.5}, {"light": "A", "fraction": 0.6}, {"light": "M", "frame": 9}]
     keys = camera_path_light_keys(path, context, context_dir)

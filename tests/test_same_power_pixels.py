@@ -24,7 +24,7 @@ LIGHTS = {
     "D65": {"source": "CIE D65"},
     "A": {"source": "CIE A"},
     "led:405": {"source": "LED 405 nm"},
-    "blackbody:3000": {"source": SOURCE_BLACKBODY, "temperature_k": 3000.0},
+    "blackbody:3000": {"source": SOURCE_BLACKBODY, "blackbody_temperature_K": 3000.0},
 }
 
 

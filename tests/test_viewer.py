@@ -71,7 +71,7 @@ def test_same_power_scales_every_light_to_the_white_lights_power(display_relight
     white_power = display_relighter.white_power
     for choice in [
         LightChoice(source=SOURCE_LED, led_peak_nm=520.0, led_half_width_nm=30.0),
-        LightChoice(source=SOURCE_BLACKBODY, temperature_k=2700.0),
+        LightChoice(source=SOURCE_BLACKBODY, blackbody_temperature_K=2700.0),
         LightChoice(source="CIE D65"),
         LightChoice(source="Primary M alone"),
         LightChoice(source="Data set: warm"),
@@ -300,13 +300,13 @@ def test_the_viewer_sets_up_one_panel_with_spectral_controls(pipeline, fake_view
         assert viewer.control_panel.max_res == CPU_MAX_RES  # the model is on CPU
         assert labels.count(LABEL_DISPLAY) == 1 and panel._handles["display"].value == next(iter(DISPLAY_OPTIONS))
         # White is chosen: the LED and blackbody sliders would show another light's state, so they are hidden
-        assert not panel._handles["peak"].visible and not panel._handles["temperature"].visible
+        assert not panel._handles["led_peak_nm"].visible and not panel._handles["blackbody_temperature_K"].visible
         # the evaluation frame's light (the tiny data set's val frame is lit by M) is a preset
         assert "Test light: M" in panel._handles["source"].options
         np.testing.assert_allclose(panel.relighter.presets["Test light: M"].coeffs, [0, 1, 0])
         panel.select(source=SOURCE_LED, led_peak_nm=600.0)
-        assert panel._handles["source"].value == SOURCE_LED and panel._handles["peak"].value == 600.0
-        assert panel._handles["peak"].visible and panel._handles["width"].visible and not panel._handles["temperature"].visible
+        assert panel._handles["source"].value == SOURCE_LED and panel._handles["led_peak_nm"].value == 600.0
+        assert panel._handles["led_peak_nm"].visible and panel._handles["led_half_width_nm"].visible and not panel._handles["blackbody_temperature_K"].visible
         # the sliders show the fit's signed weights (a 600 nm LED on C, M, Y takes a negative share of one)
         assert panel.coeffs().min() < 0
         np.testing.assert_allclose([h.value for h in panel._weights], panel.coeffs(), atol=1e-9)
@@ -330,23 +330,23 @@ def test_typed_values_outside_a_sliders_range_never_reach_the_fit(pipeline, fake
     try:
         fitted = []
         original = panel.relighter.light
-        monkeypatch.setattr(panel.relighter, "light", lambda choice: fitted.append(LightChoice(**vars(choice))) or original(choice))
-        panel.select(source=SOURCE_BLACKBODY, temperature_k=6500.0)
+        monkeypatch.setattr(panel.relighter, "light", lambda choice: fitted.append(choice.copy()) or original(choice))
+        panel.select(source=SOURCE_BLACKBODY, blackbody_temperature_K=6500.0)
         # typing 3000 sends 3, 30, 300 and 3000 K; the slider's range is 1500-10000 K
         for typed in (3.0, 30.0, 300.0, 3000.0):
-            panel._on_light_slider("temperature", TypedValue(panel._handles["temperature"], typed))
-        temperatures = [choice.temperature_k for choice in fitted]
+            panel._on_light_slider("blackbody_temperature_K", TypedValue(panel._handles["blackbody_temperature_K"], typed))
+        temperatures = [choice.blackbody_temperature_K for choice in fitted]
         assert temperatures == [6500.0, 3000.0], temperatures
         assert panel.light.label == "blackbody 3000 K" and len(panel.ignored_inputs) == 3
         assert panel.ignored_inputs[0] == "colour temperature 3 K is outside 1500–10000 K"
-        for field, typed in (("peak", 4.0), ("width", 0.5), ("peak", float("nan"))):
+        for field, typed in (("led_peak_nm", 4.0), ("led_half_width_nm", 0.5), ("led_peak_nm", float("nan"))):
             panel._on_light_slider(field, TypedValue(panel._handles[field], typed))
         panel._on_intensity(TypedValue(panel._handles["intensity"], 40.0))
         panel._on_weight(0, TypedValue(panel._weights[0], -2.0 * panel._weight_max))
         assert len(fitted) == 2 and panel.light.label == "blackbody 3000 K" and len(panel.ignored_inputs) == 8
         # the relighter refuses such a light whatever calls it
         with pytest.raises(ValueError, match="colour temperature 5 K is outside 1500–10000 K"):
-            original(LightChoice(source=SOURCE_BLACKBODY, temperature_k=5.0))
+            original(LightChoice(source=SOURCE_BLACKBODY, blackbody_temperature_K=5.0))
     finally:
         pipeline.model.relighting_panel = RelightingPanel()
 

@@ -378,7 +378,7 @@ def test_led_slider_relights_the_view_in_the_browser(tmp_path):
             previous, _ = page.settled(previous, resolution, timeout=10.0)
             fitted: List[float] = []
             fit = panel.relighter.light
-            panel.relighter.light = lambda choice: fitted.append(choice.temperature_k) or fit(choice)  # type: ignore[method-assign]
+            panel.relighter.light = lambda choice: fitted.append(choice.blackbody_temperature_K) or fit(choice)  # type: ignore[method-assign]
             results["warm"] = measured_change("blackbody_3000K", lambda: page.type_number(LABEL_TEMPERATURE, "3000"))
             assert "blackbody 3000 K" in (page.status() or ""), page.status()
             assert fitted and min(fitted) >= TEMPERATURE_RANGE_K[0], fitted

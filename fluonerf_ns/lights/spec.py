@@ -3,8 +3,9 @@
 A light is written (on the command line, in a camera path's JSON, in the viewer's presets, or in a
 data set) as one of
 
-- a named light: ``D65``, ``A``, ``FL2``, ``blackbody:3000``, ``led:450`` or ``led:450:20`` (peak and
-  half width in nm), ``display:Apple Studio Display:C`` (see ``fluonerf_ns.spectra.lights``);
+- a named light: ``D65``, ``A``, ``FL2``, ``display:Apple Studio Display:C`` (see ``fluonerf_ns.spectra.lights``),
+  or a light of a family of ``lights/families.py``: ``blackbody:3000``, ``led:450`` or ``led:450:20``
+  (peak and half width in nm);
   ``illuminant:NAME`` forces the illuminant where a primary has the same name;
 - a primary's name (``C``): that primary alone at intensity 1;
 - a spectrum CSV (``lights/warm.csv``, or ``spectra.csv:warm`` for one column of several);
@@ -25,24 +26,17 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Optional, Sequence, Tuple
+from typing import Any, Literal, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
 from fluonerf_ns.lights.context import LightContext
 from fluonerf_ns.lights.errors import FluoNeRFDataError
+from fluonerf_ns.lights.families import FAMILIES, Params, family as family_entry
 from fluonerf_ns.lights.numbers import check_float32_coeffs, float32_number
 from fluonerf_ns.spectra.fitting import LightFit
 from fluonerf_ns.spectra.grid import WAVELENGTHS_NM
-from fluonerf_ns.spectra.lights import (
-    DEFAULT_LED_HALF_WIDTH_NM,
-    UnknownLightError,
-    blackbody,
-    named_light,
-    read_spectra_csv,
-    single_led,
-    spectra_csv_range,
-)
+from fluonerf_ns.spectra.lights import UnknownLightError, named_light, read_spectra_csv, spectra_csv_range
 
 Grammar = Literal["cli", "dataset"]
 """``cli``: every form above (command line, camera paths, the viewer); ``dataset``: a data set's ``light`` entries."""
@@ -64,9 +58,9 @@ class Light:
     spectrum: Optional[np.ndarray] = field(default=None, compare=False)
     """[N] on the grid, power factor included, for spectral lights."""
     family: Optional[str] = None
-    """'led' or 'blackbody' for parametric lights (interpolated in their parameters)."""
-    params: Tuple[float, ...] = ()
-    """led: (peak nm, half width nm); blackbody: (kelvin,)."""
+    """The name in ``FAMILIES`` (``lights/families.py``) of a parametric light (interpolated in its parameters)."""
+    params: Mapping[str, float] = field(default_factory=dict, hash=False)
+    """A parametric light's named parameters (led: ``peak_nm``, ``half_width_nm``; blackbody: ``temperature_K``)."""
     scale: float = 1.0
     label: Optional[str] = None
     """The user's label (``LABEL=...``), used for file names."""
@@ -112,35 +106,26 @@ def need_spectra(context: LightContext, text: str, where: str, grammar: Grammar 
     )
 
 
-def parametric(family: str, params: Sequence[float], scale: float = 1.0, label: Optional[str] = None) -> Light:
-    """A light of a parametric family: ``led`` (peak nm, half width nm) or ``blackbody`` (kelvin)."""
+def parametric(family: str, params: Union[Params, Sequence[float]], scale: float = 1.0, label: Optional[str] = None) -> Light:
+    """A light of a family of ``FAMILIES``: its parameters by name, or numbers in their order (defaults filled in)."""
     try:
-        if family == "led":
-            peak, width = float(params[0]), float(params[1]) if len(params) > 1 else DEFAULT_LED_HALF_WIDTH_NM
-            spectrum = single_led(peak, width)
-            text = f"LED {peak:.0f} nm" + ("" if width == DEFAULT_LED_HALF_WIDTH_NM else f" ±{width:.0f}")
-            params = (peak, width)
-        elif family == "blackbody":
-            kelvin = float(params[0])
-            spectrum = blackbody(kelvin)
-            text = f"blackbody {kelvin:.0f} K"
-            params = (kelvin,)
-        else:  # pragma: no cover - internal
-            raise FluoNeRFDataError(f"unknown parametric family {family!r}")
-    except UnknownLightError as error:
+        entry = family_entry(family)
+        named = entry.params(params)
+        spectrum = entry.spectrum(**named)
+    except ValueError as error:  # UnknownLightError too: a value the spectrum function cannot make
         raise FluoNeRFDataError(str(error)) from None
-    return Light(_scaled_text(text, scale), spectrum=spectrum * scale, family=family, params=tuple(params), scale=scale, label=label)
+    return Light(_scaled_text(entry.text(named), scale), spectrum=spectrum * scale, family=family, params=named, scale=scale, label=label)
 
 
 def _named(name: str, context: LightContext, where: str, scale: float, label: Optional[str], grammar: Grammar,
            needs_fit: bool) -> Light:
     kind, _, rest = name.partition(":")
-    if kind in ("led", "blackbody") and rest:
+    if kind in FAMILIES and rest:
         try:
-            numbers = [float(part.rstrip("Kk") if kind == "blackbody" else part) for part in rest.split(":")]
+            numbers = FAMILIES[kind].read_numbers(rest)
         except ValueError:
             raise _fail(where, f"cannot read the numbers of light {name!r}") from None
-        if len(numbers) > (2 if kind == "led" else 1):
+        if len(numbers) > len(FAMILIES[kind].parameters):
             raise _fail(where, f"too many numbers in light {name!r}")
         if needs_fit:
             need_spectra(context, name, where, grammar)

@@ -2,8 +2,8 @@
 
 Between two keyframes a light is interpolated:
 
-- two lights of the same parametric family (``led:<peak>[:<width>]``, ``blackbody:<K>``): the
-  parameters (peak and width, or temperature) and the power factor are interpolated linearly,
+- two lights of the same family of ``lights/families.py`` (``led:<peak>[:<width>]``, ``blackbody:<K>``):
+  their named parameters (peak and width, or temperature) and the power factor are interpolated linearly,
   so ``led:380`` -> ``led:700`` sweeps a narrow band across the spectrum rather than cross-fading
   two LEDs;
 - two other spectra: the spectra are interpolated linearly;
@@ -31,7 +31,7 @@ def interpolate(a: Light, b: Light, weight: float, context: LightContext) -> Lig
     if weight >= 1.0:
         return b
     if a.family is not None and a.family == b.family:
-        params = tuple((1 - weight) * pa + weight * pb for pa, pb in zip(a.params, b.params))
+        params = {name: (1 - weight) * a.params[name] + weight * b.params[name] for name in a.params}
         return parametric(a.family, params, (1 - weight) * a.scale + weight * b.scale)
     if a.is_spectral and b.is_spectral:
         return Light(

@@ -11,6 +11,7 @@ import numpy as np
 from fluonerf_ns.render.light_interpolation import LightKey
 from fluonerf_ns.lights.context import LightContext
 from fluonerf_ns.lights.errors import LightSpecError
+from fluonerf_ns.lights.families import FAMILIES
 from fluonerf_ns.lights.names import render_label
 from fluonerf_ns.lights.spec import LABEL_RE, need_spectra, parametric, parse_light
 
@@ -23,8 +24,9 @@ def sweep_positions(num_frames: int) -> np.ndarray:
 def parse_sweep(spec: str, context: LightContext, base_dir: Path = Path(".")) -> Tuple[List[LightKey], str]:
     """Keys of a sweep and its label.
 
-    ``led:<start>:<end>[:<half width>]`` sweeps an LED's peak; ``blackbody:<start>:<end>`` a
-    temperature; ``LIGHT~LIGHT[~LIGHT...]`` passes through any lights, evenly spaced.
+    ``FAMILY:<start>:<end>[:<other parameters>]`` sweeps the first parameter of a family of
+    ``lights/families.py`` (``led:380:700[:<half width>]`` an LED's peak, ``blackbody:2000:9000`` a
+    temperature); ``LIGHT~LIGHT[~LIGHT...]`` passes through any lights, evenly spaced.
     """
     text = spec.strip()
     label = None
@@ -40,17 +42,19 @@ def parse_sweep(spec: str, context: LightContext, base_dir: Path = Path(".")) ->
         positions = np.linspace(0.0, 1.0, len(lights))
         return [LightKey(float(p), light) for p, light in zip(positions, lights)], label or render_label("sweep_" + text)
     kind, _, rest = text.partition(":")
-    if kind not in ("led", "blackbody") or not rest:
+    entry = FAMILIES.get(kind)
+    if entry is None or not rest:
         raise LightSpecError(
-            f"{where}: expected 'led:<start nm>:<end nm>[:<half width nm>]', 'blackbody:<start K>:<end K>' "
-            "or 'LIGHT~LIGHT[~LIGHT...]'"
+            f"{where}: expected {', '.join(repr(f.syntax(sweep=True)) for f in FAMILIES.values())} or 'LIGHT~LIGHT[~LIGHT...]'"
         )
     try:
-        numbers = [float(part.rstrip("Kk") if kind == "blackbody" else part) for part in rest.split(":")]
+        numbers = entry.read_numbers(rest)
     except ValueError:
         raise LightSpecError(f"{where}: cannot read the numbers") from None
-    if len(numbers) < 2 or len(numbers) > (3 if kind == "led" else 2):
-        raise LightSpecError(f"{where}: expected {'2 or 3' if kind == 'led' else '2'} numbers after '{kind}:'")
+    fewest, most = entry.required + 1, len(entry.parameters) + 1  # the first parameter twice: start and end
+    if len(numbers) < fewest or len(numbers) > most:
+        counts = str(fewest) if fewest == most else f"{fewest} or {most}" if most == fewest + 1 else f"{fewest} to {most}"
+        raise LightSpecError(f"{where}: expected {counts} numbers after '{kind}:'")
     need_spectra(context, text, where)
     extra = tuple(numbers[2:])
     try:

@@ -1,7 +1,7 @@
 """The relighting panel's controls in nerfstudio's web viewer: what the page shows and what it sends.
 
 ``PanelControls`` is mixed into ``RelightingPanel`` (``fluonerf_ns.viewer.panel``): it builds the
-"Relighting" folder (light dropdown, LED and blackbody sliders, intensity, "Same power as white",
+"Relighting" folder (light dropdown, the light families' sliders, intensity, "Same power as white",
 one signed weight slider per primary, the spectrum plot, the status), turns the page's events into
 light changes, and makes the controls, the status and the plot follow the light once it has settled
 (``GUI_SYNC_DELAY_S``, ``PLOT_DELAY_S``), so that the relit frame reaches the page first.
@@ -18,25 +18,32 @@ import numpy as np
 
 from fluonerf_ns.spectra.display_transform import DisplayTransformConfig
 from fluonerf_ns.spectra.grid import WAVELENGTHS_NM
+from fluonerf_ns.lights.families import Parameter
 from fluonerf_ns.viewer.relight import (
+    FAMILY_SLIDERS,
+    FAMILY_SOURCES,
     INTENSITY_RANGE,
-    LED_HALF_WIDTH_RANGE_NM,
-    LED_PEAK_RANGE_NM,
-    SOURCE_BLACKBODY,
-    SOURCE_LED,
     SOURCE_MANUAL,
-    TEMPERATURE_RANGE_K,
-    LightChoice,
+    family_source,
     out_of_range,
+    slider_key,
     slider_step,
     weight_slider_max,
 )
 
+
+
+def slider_label(parameter: Parameter) -> str:
+    """A family slider's label: ``LED peak (nm)``."""
+    label = parameter.label[:1].upper() + parameter.label[1:]
+    return f"{label} ({parameter.unit})" if parameter.unit else label
+
+
 FOLDER_LABEL = "Relighting"
 LABEL_SOURCE = "Light"
-LABEL_PEAK = "LED peak (nm)"
-LABEL_WIDTH = "LED half width (nm)"
-LABEL_TEMPERATURE = "Colour temperature (K)"
+LABEL_PEAK = slider_label(FAMILY_SLIDERS["led_peak_nm"][1])
+LABEL_WIDTH = slider_label(FAMILY_SLIDERS["led_half_width_nm"][1])
+LABEL_TEMPERATURE = slider_label(FAMILY_SLIDERS["blackbody_temperature_K"][1])
 LABEL_INTENSITY = "Intensity"
 LABEL_SAME_POWER = "Same power as white"
 LABEL_DISPLAY = "Colours"
@@ -59,7 +66,7 @@ PLOT_DELAY_S = 0.3
 GUI_SYNC_DELAY_S = 0.25
 GUI_SYNC_MAX_WAIT_S = 0.5
 #: the sliders each light source owns (the others are hidden: they would show another light's state)
-SOURCE_SLIDERS = {SOURCE_LED: ("peak", "width"), SOURCE_BLACKBODY: ("temperature",)}
+SOURCE_SLIDERS = {source: tuple(slider_key(entry, p) for p in entry.parameters) for source, entry in FAMILY_SOURCES.items()}
 
 
 def weight_label(primary: str) -> str:
@@ -112,19 +119,11 @@ class PanelControls:
                     LABEL_DISPLAY, options, initial_value=current or options[0],
                     hint="How camera RGB becomes display colours (metrics always use camera RGB)",
                 )
-            if relighter.spectral:
-                handles["peak"] = gui.add_slider(
-                    LABEL_PEAK, *LED_PEAK_RANGE_NM, 1.0, self.choice.led_peak_nm,
-                    hint="Peak wavelength of a narrow-band LED (selects the LED light)",
-                )
-                handles["width"] = gui.add_slider(
-                    LABEL_WIDTH, *LED_HALF_WIDTH_RANGE_NM, 1.0, self.choice.led_half_width_nm,
-                    hint="Half spectral width of the LED (selects the LED light)",
-                )
-                handles["temperature"] = gui.add_slider(
-                    LABEL_TEMPERATURE, *TEMPERATURE_RANGE_K, 50.0, self.choice.temperature_k,
-                    hint="Temperature of a blackbody radiator (selects the blackbody light)",
-                )
+            if relighter.spectral:  # a slider per parameter of each light family (lights/families.py)
+                for key, (_, parameter) in FAMILY_SLIDERS.items():
+                    handles[key] = gui.add_slider(
+                        slider_label(parameter), *parameter.range, parameter.step, self.choice.values[key], hint=parameter.hint
+                    )
             handles["intensity"] = gui.add_slider(
                 LABEL_INTENSITY, *INTENSITY_RANGE, 0.05, self.choice.intensity, hint="Factor on the light's power"
             )
@@ -151,7 +150,7 @@ class PanelControls:
         handles["source"].on_update(self._on_source)
         if "display" in handles:
             handles["display"].on_update(self._on_display)
-        for name in ("peak", "width", "temperature"):
+        for name in FAMILY_SLIDERS:
             if name in handles:
                 handles[name].on_update(lambda event, name=name: self._on_light_slider(name, event))
         handles["intensity"].on_update(self._on_intensity)
@@ -195,16 +194,10 @@ class PanelControls:
         if event.client is None:
             return
         value = float(event.target.value)
-        field = {"peak": "led_peak_nm", "width": "led_half_width_nm", "temperature": "temperature_k"}[name]
-        if self._rejected(field, value):
+        if self._rejected(name, value):
             return
-        with self._lock:
-            if name == "peak":
-                self.choice.led_peak_nm, self.choice.source = value, SOURCE_LED
-            elif name == "width":
-                self.choice.led_half_width_nm, self.choice.source = value, SOURCE_LED
-            else:
-                self.choice.temperature_k, self.choice.source = value, SOURCE_BLACKBODY
+        with self._lock:  # a family's slider selects the family's light
+            self.choice.values[name], self.choice.source = value, family_source(FAMILY_SLIDERS[name][0])
         self._changed()
 
     def _on_intensity(self, event) -> None:
@@ -279,14 +272,12 @@ class PanelControls:
             return
         with self._lock:
             self._gui_synced = time.monotonic()
-            light, choice = self.light, LightChoice(**vars(self.choice))
+            light, choice = self.light, self.choice.copy()
         source = choice.source
         # controls follow the choice (set here, they call back with no client: ignored)
         for name, value in (
             ("source", source),
-            ("peak", choice.led_peak_nm),
-            ("width", choice.led_half_width_nm),
-            ("temperature", choice.temperature_k),
+            *choice.values.items(),
             ("intensity", choice.intensity),
             ("same_power", choice.same_power),
         ):
@@ -295,7 +286,7 @@ class PanelControls:
                 handle.value = value
         # a slider shows the chosen light's state: those of other sources are hidden
         owned = SOURCE_SLIDERS.get(source, ())
-        for name in ("peak", "width", "temperature"):
+        for name in FAMILY_SLIDERS:
             handle = self._handles.get(name)
             if handle is not None and handle.visible != (name in owned):
                 handle.visible = name in owned

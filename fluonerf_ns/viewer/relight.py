@@ -1,7 +1,7 @@
 """What the viewer's relighting panel computes, without any GUI: lights, fits and the views made from them.
 
-The panel turns a *light choice* (an LED's peak and width, a blackbody temperature, a preset, or
-hand-set weights) into the C coefficients of the primaries, and turns the C primary images of a
+The panel turns a *light choice* (the parameters of a family of ``lights/families.py``, such as an
+LED's peak and width or a blackbody temperature; a preset; or hand-set weights) into the C coefficients of the primaries, and turns the C primary images of a
 view into the images it shows. Changing the light never queries the field: the primary images
 of the current view are kept (``viewer/cache.py``) and recomposed into lazily computed views (``viewer/views.py``), a C×3 weighted sum per pixel.
 
@@ -39,6 +39,7 @@ from torch import Tensor
 
 from fluonerf_ns.lights.compose import compose
 from fluonerf_ns.lights.context import LightContext
+from fluonerf_ns.lights.families import FAMILIES, Family, Parameter
 from fluonerf_ns.lights.power import SAME_POWER, light_power, primary_powers, same_power_scale
 from fluonerf_ns.lights.spec import parametric, parse_light
 from fluonerf_ns.viewer.views import (
@@ -56,21 +57,36 @@ from fluonerf_ns.spectra.fitting import LightFit, LightFitConfig
 from fluonerf_ns.spectra.grid import WAVELENGTHS_NM
 from fluonerf_ns.spectra.lights import illuminant_names
 
-# light sources: the sliders' sources, and prefixes of presets
-SOURCE_LED = "LED (peak/width sliders)"
-SOURCE_BLACKBODY = "Blackbody (temperature slider)"
 SOURCE_MANUAL = "Hand-set weights"
 SOURCE_WHITE = "White (viewing light)"
-
-LED_PEAK_RANGE_NM = (360.0, 700.0)
-LED_HALF_WIDTH_RANGE_NM = (2.0, 60.0)
-TEMPERATURE_RANGE_K = (1500.0, 10000.0)
 INTENSITY_RANGE = (0.0, 4.0)
+
+
+def family_source(entry: Family) -> str:
+    """The dropdown's source of a family's sliders: ``LED (peak/width sliders)``."""
+    words = [parameter.short or parameter.name for parameter in entry.parameters]
+    return f"{entry.viewer} ({'/'.join(words)} slider{'s' if len(words) > 1 else ''})"
+
+
+def slider_key(entry: Family, parameter: Parameter) -> str:
+    """The ``LightChoice`` field and the slider of one family parameter: ``led_peak_nm``."""
+    return f"{entry.name}_{parameter.name}"
+
+
+#: the sources of the families' sliders, and each source's family
+FAMILY_SOURCES: Dict[str, Family] = {family_source(entry): entry for entry in FAMILIES.values()}
+#: every family parameter's slider: its ``LightChoice`` field -> (family, parameter)
+FAMILY_SLIDERS: Dict[str, Tuple[Family, Parameter]] = {
+    slider_key(entry, parameter): (entry, parameter) for entry in FAMILIES.values() for parameter in entry.parameters
+}
+SOURCE_LED = family_source(FAMILIES["led"])
+SOURCE_BLACKBODY = family_source(FAMILIES["blackbody"])
+LED_PEAK_RANGE_NM = FAMILY_SLIDERS["led_peak_nm"][1].range
+LED_HALF_WIDTH_RANGE_NM = FAMILY_SLIDERS["led_half_width_nm"][1].range
+TEMPERATURE_RANGE_K = FAMILY_SLIDERS["blackbody_temperature_K"][1].range
 #: the range of each slider-set field of ``LightChoice`` (what reaches the fit must lie inside)
 CHOICE_RANGES = {
-    "led_peak_nm": ("LED peak", "nm", LED_PEAK_RANGE_NM),
-    "led_half_width_nm": ("LED half width", "nm", LED_HALF_WIDTH_RANGE_NM),
-    "temperature_k": ("colour temperature", "K", TEMPERATURE_RANGE_K),
+    **{key: (parameter.label, parameter.unit, parameter.range) for key, (_, parameter) in FAMILY_SLIDERS.items()},
     "intensity": ("intensity", "", INTENSITY_RANGE),
 }
 
@@ -88,22 +104,54 @@ PRESET_ILLUMINANTS = ("D65", "D50", "A", "FL2", "FL11", "LED-B3", "LED-B5", "LED
 PRESET_LED_PEAKS_NM = (365, 405, 450, 470, 525, 590, 625)
 
 
-
-@dataclass
 class LightChoice:
-    """What the panel's controls ask for."""
+    """What the panel's controls ask for: a source, and the value of every family slider
+    (``FAMILY_SLIDERS``: ``LightChoice(source=SOURCE_LED, led_peak_nm=405)``, ``choice.led_peak_nm``)."""
 
-    source: str = SOURCE_WHITE
-    """SOURCE_LED, SOURCE_BLACKBODY, SOURCE_MANUAL, SOURCE_WHITE or a preset label."""
-    led_peak_nm: float = 450.0
-    led_half_width_nm: float = 12.0
-    temperature_k: float = 6500.0
-    intensity: float = 1.0
+    source: str
+    """SOURCE_WHITE, SOURCE_MANUAL, a family's source (``FAMILY_SOURCES``) or a preset label."""
+    intensity: float
     """Factor on the light (not on hand-set weights)."""
-    same_power: bool = True
+    same_power: bool
     """Scale the light so that its fit onto the primaries has the radiant power of the white light
     (``fluonerf_ns.lights.power``, the meaning ``fluonerf-render --light-normalization radiant`` shares)."""
-    manual_weights: Tuple[float, ...] = ()
+    manual_weights: Tuple[float, ...]
+    values: Dict[str, float]
+    """The family sliders' values, by ``slider_key``."""
+
+    def __init__(self, source: str = SOURCE_WHITE, intensity: float = 1.0, same_power: bool = True,
+                 manual_weights: Tuple[float, ...] = (), values: Optional[Mapping[str, float]] = None, **sliders: float) -> None:
+        object.__setattr__(self, "values", {key: parameter.start for key, (_, parameter) in FAMILY_SLIDERS.items()})
+        self.source, self.intensity, self.same_power, self.manual_weights = source, intensity, same_power, manual_weights
+        for key, value in {**(values or {}), **sliders}.items():
+            if key not in FAMILY_SLIDERS:
+                raise TypeError(f"LightChoice has no field {key!r}")
+            self.values[key] = value
+
+    def __getattr__(self, name: str):
+        values = self.__dict__.get("values", {})
+        if name in values:
+            return values[name]
+        raise AttributeError(f"LightChoice has no field {name!r}")
+
+    def __setattr__(self, name: str, value) -> None:
+        if name in FAMILY_SLIDERS:
+            self.values[name] = value
+        else:
+            object.__setattr__(self, name, value)
+
+    def copy(self) -> "LightChoice":
+        return LightChoice(self.source, self.intensity, self.same_power, self.manual_weights, dict(self.values))
+
+    def family_params(self, entry: Family) -> Dict[str, float]:
+        """The named parameters of ``entry`` its sliders set."""
+        return {parameter.name: float(self.values[slider_key(entry, parameter)]) for parameter in entry.parameters}
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, LightChoice) and vars(self) == vars(other)
+
+    def __repr__(self) -> str:
+        return f"LightChoice({', '.join(f'{k}={v!r}' for k, v in vars(self).items())})"
 
 
 @dataclass
@@ -206,15 +254,14 @@ class Relighter:
 
     def source_options(self) -> List[str]:
         """The light dropdown's options, in order."""
-        sliders = [SOURCE_LED, SOURCE_BLACKBODY] if self.spectral else []
+        sliders = list(FAMILY_SOURCES) if self.spectral else []
         return [SOURCE_WHITE, *sliders, SOURCE_MANUAL, *self.presets]
 
     def target_spectrum(self, choice: LightChoice) -> Optional[np.ndarray]:
         """The spectrum a choice asks for (peak 1), or None for a light given by coefficients."""
-        if choice.source == SOURCE_LED:
-            return parametric("led", [float(choice.led_peak_nm), float(choice.led_half_width_nm)]).spectrum
-        if choice.source == SOURCE_BLACKBODY:
-            return parametric("blackbody", [float(choice.temperature_k)]).spectrum
+        entry = FAMILY_SOURCES.get(choice.source)
+        if entry is not None:
+            return parametric(entry.name, choice.family_params(entry)).spectrum
         preset = self.presets.get(choice.source)
         if preset is not None and preset.kind == "spectrum":
             return preset.spectrum
@@ -225,10 +272,10 @@ class Relighter:
         if choice.source == SOURCE_MANUAL:
             weights = np.asarray(choice.manual_weights or self.white, np.float64).reshape(self.num_primaries)
             return ComposedLight(weights.copy(), "hand-set weights")  # signed, as the fit's
-        if choice.source in (SOURCE_LED, SOURCE_BLACKBODY) and not self.spectral:
+        if choice.source in FAMILY_SOURCES and not self.spectral:
             raise ValueError(f"{choice.source} needs primary spectra")
         for name in CHOICE_RANGES:  # never fit a light outside the controls' ranges (e.g. a 5 K blackbody)
-            problem = out_of_range(name, float(getattr(choice, name)))
+            problem = out_of_range(name, float(choice.intensity if name == "intensity" else choice.values[name]))
             if problem:
                 raise ValueError(problem)
         notes: List[str] = []
@@ -256,10 +303,9 @@ class Relighter:
 
     @staticmethod
     def label(choice: LightChoice) -> str:
-        if choice.source == SOURCE_LED:
-            return f"LED {choice.led_peak_nm:.0f} nm (half width {choice.led_half_width_nm:.0f} nm)"
-        if choice.source == SOURCE_BLACKBODY:
-            return f"blackbody {choice.temperature_k:.0f} K"
+        entry = FAMILY_SOURCES.get(choice.source)
+        if entry is not None:
+            return entry.describe(choice.family_params(entry))
         if choice.source == SOURCE_WHITE:
             return "white (viewing light)"
         return choice.source
