@@ -67,7 +67,7 @@ def _short_wavelength_white_balance_ceiling(tmp_path, scene):
     """The bench's display data set of ``scene`` (its test views; few training views): the white-balance
     ceiling averaged over the short-wavelength lights, and the fluorescent share of the test views."""
     from fluonerf_ns.bench.evaluation import white_balance_oracle
-    from fluonerf_ns.bench.findings import DISPLAY_SHORT
+    from fluonerf_ns.rigs import RIGS
     from fluonerf_ns.bench.presets import PAINTS_EXTRA_TEST_LIGHTS
 
     out = generate(SynthConfig(scene=scene, rig="display", output_dir=tmp_path / scene, resolution=32, num_train_views=2, num_test_views=2,
@@ -75,7 +75,7 @@ def _short_wavelength_white_balance_ceiling(tmp_path, scene):
     summary = white_balance_oracle(out)["summary"]
     masks = sorted((out / "ground_truth" / "views").glob("*_fluorescent_mask.png"))
     share = float(np.mean([(cv2.imread(str(m), cv2.IMREAD_GRAYSCALE) > 127).mean() for m in masks]))
-    return float(np.mean([summary[light]["psnr"] for light in DISPLAY_SHORT])), share
+    return float(np.mean([summary[light]["psnr"] for light in RIGS["display"].short_lights])), share
 
 
 def test_in_the_paints_scene_fluorescence_dominates(tmp_path):

@@ -41,10 +41,11 @@ import numpy as np
 import torch
 import tyro
 
+from fluonerf_ns.rigs import RIGS as RIG_ENTRIES
 from fluonerf_ns.synth.scenes import SceneName
 
-RIGS = {"display": 3, "lightstage": 12}
-"""The two rigs compared and their number of primaries."""
+RIGS = {name: RIG_ENTRIES[name].num_primaries for name in ("display", "lightstage")}
+"""The two rigs compared (``fluonerf_ns.rigs``) and their number of primaries."""
 
 
 @dataclass

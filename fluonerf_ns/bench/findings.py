@@ -20,13 +20,10 @@ from typing import Callable, Dict, List, Optional, Sequence
 import numpy as np
 
 from fluonerf_ns.bench.seeds import TIE_DB, margin_db
+from fluonerf_ns.rigs import RIGS
 
-#: display lights rich in short wavelengths (violet, blue, green) and the others; B and G are the
-#: display's own blue and green, tested on the scenes that list them (presets.PAINTS_EXTRA_TEST_LIGHTS)
-DISPLAY_SHORT = ("P", "PB", "BG", "GY", "B", "G")
-DISPLAY_LONG = ("RP", "YR", "W")
-STAGE_SHORT = ("blue-bulb", "green-bulb")
-STAGE_LONG = ("red-bulb", "A")
+#: each rig's test lights rich in short wavelengths (violet, blue, green) and the others: ``RIGS[rig].short_lights``
+#: and ``long_lights`` (``fluonerf_ns.rigs``)
 BROADBAND = ("LED-B3", "A", "D65", "FL2")
 
 
@@ -129,7 +126,7 @@ def finding_1(results: Dict) -> Dict:
             ours, wnerf = find_run(results, scene, "fluonerf", backbone, "primaries", heads), find_run(results, scene, "wnerf", backbone)
             if ours is None or wnerf is None:
                 continue
-            short, long = (DISPLAY_SHORT, DISPLAY_LONG) if rig == "display" else (STAGE_SHORT, STAGE_LONG)
+            short, long = RIGS[rig].short_lights, RIGS[rig].long_lights
             gaps = _gaps(final(ours), final(wnerf))
             short, long = tuple(l for l in short if l in gaps), tuple(l for l in long if l in gaps)
             ceiling = results["references"].get(scene, {}).get("oracle_white_balance", {})

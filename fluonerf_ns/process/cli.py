@@ -15,32 +15,36 @@ See docs/real_captures.md.
 from __future__ import annotations
 
 import sys
-from typing import Union
+from typing import Any, Callable, Dict
 
 import numpy  # noqa: F401  (numpy and Pillow before pycolmap, see fluonerf_ns/process/sfm.py)
 import PIL.Image  # noqa: F401
 import tyro
 
 from fluonerf_ns.process.errors import ProcessError
-from fluonerf_ns.process.configs import DisplayConfig, LightStageConfig
-from fluonerf_ns.process.display_capture import process_display
-from fluonerf_ns.process.lightstage_capture import process_lightstage
 from fluonerf_ns.process.tools import CompareConfig, DownscaleConfig, compare_main, downscale_dataset
+from fluonerf_ns.rigs import RIGS
+from fluonerf_ns.rigs.registry import load
 
-Command = Union[DisplayConfig, LightStageConfig, DownscaleConfig, CompareConfig]
-SUBCOMMANDS = {"display": DisplayConfig, "lightstage": LightStageConfig, "downscale": DownscaleConfig, "compare": CompareConfig}
+
+def _downscale(config: DownscaleConfig) -> None:
+    print(f"wrote {downscale_dataset(config)}")
+
+
+#: each subcommand's config and what runs it: one per rig that has a processing (``fluonerf_ns.rigs``), and the tools
+COMMANDS: Dict[str, tuple] = {
+    **{name: (load(entry.process_config), load(entry.process)) for name, entry in RIGS.items() if entry.process_config and entry.process},
+    "downscale": (DownscaleConfig, _downscale),
+    "compare": (CompareConfig, compare_main),
+}
+SUBCOMMANDS = {name: config for name, (config, _) in COMMANDS.items()}
 """fluonerf-process's subcommands and their configs."""
 
 
-def run(config: Command) -> None:
-    if isinstance(config, DisplayConfig):
-        process_display(config)
-    elif isinstance(config, LightStageConfig):
-        process_lightstage(config)
-    elif isinstance(config, DownscaleConfig):
-        print(f"wrote {downscale_dataset(config)}")
-    else:
-        compare_main(config)
+def run(config: Any) -> None:
+    """Run the subcommand whose config ``config`` is."""
+    process: Callable[[Any], None] = next(p for c, p in COMMANDS.values() if type(config) is c)
+    process(config)
 
 
 def entrypoint() -> None:

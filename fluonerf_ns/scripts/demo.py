@@ -28,6 +28,7 @@ import numpy as np
 import tyro
 from rich.console import Console
 
+from fluonerf_ns.rigs import DEFAULT_RIG, RigName
 from fluonerf_ns.synth.scenes import SceneName
 
 CONSOLE = Console()
@@ -114,8 +115,8 @@ class Demo:
     """Everything goes here."""
     scene: SceneName = "pumpkin"
     """Built-in synthetic scene."""
-    rig: Literal["display", "lightstage"] = "display"
-    """Capture rig: colour display (C, M, Y) or 12-LED light stage."""
+    rig: RigName = DEFAULT_RIG
+    """Capture rig (``fluonerf_ns.rigs``): colour display (C, M, Y) or 12-LED light stage."""
     resolution: int = 64
     """Image size in pixels."""
     num_train_views: int = 60

@@ -6,6 +6,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Literal, Optional, Tuple
 
+from fluonerf_ns.rigs import DEFAULT_RIG, RigName
 from fluonerf_ns.spectra.camera import DEFAULT_CAMERA
 from fluonerf_ns.spectra.lights import DEFAULT_DISPLAY
 from fluonerf_ns.synth.scenes import SceneName
@@ -17,8 +18,8 @@ class SynthConfig:
 
     scene: SceneName = "cube-and-ball"
     """Named scene (woodwork is purely reflective)."""
-    rig: Literal["display", "lightstage"] = "display"
-    """Capture rig: a colour display (primaries C, M, Y) or an LED light stage (12 narrow-band LEDs)."""
+    rig: RigName = DEFAULT_RIG
+    """Capture rig (``fluonerf_ns.rigs``): a colour display (primaries C, M, Y) or an LED light stage (12 narrow-band LEDs)."""
     output_dir: Optional[Path] = None
     """Where to write the data set; default data/fluonerf-synth/<scene>-<rig>."""
     resolution: int = 128

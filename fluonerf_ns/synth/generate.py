@@ -29,12 +29,13 @@ import cv2
 import numpy as np
 
 from fluonerf_ns.spectra.camera import camera_sensitivities
-from fluonerf_ns.spectra.lights import single_led, write_spectra_csv
+from fluonerf_ns.spectra.lights import write_spectra_csv
 from fluonerf_ns.synth.cameras import PinholeCamera, make_camera, orbit_positions
 from fluonerf_ns.synth.config import SynthConfig
 from fluonerf_ns.spectra.srgb import linear_to_srgb
 from fluonerf_ns.synth.contact_sheet import contact_sheet
 from fluonerf_ns.synth.render import SceneRaycaster, ViewRender, render_view, scene_transfer
+from fluonerf_ns.rigs import rig_entry
 from fluonerf_ns.synth.rigs import Rig, RigLight, add_test_lights, build_rig
 from fluonerf_ns.synth.scenes import MaterialLibrary, Scene, build_scene
 from fluonerf_ns.lights.names import file_safe_name
@@ -61,10 +62,7 @@ class SynthSetup:
     def from_config(cls, config: SynthConfig) -> "SynthSetup":
         config.validate()
         sensitivities = camera_sensitivities(config.camera)
-        if config.rig == "display":
-            rig = build_rig("display", sensitivities, display=config.display, filtered_lights=config.filtered_lights)
-        else:
-            rig = build_rig("lightstage", sensitivities, led_peaks_nm=config.led_peaks_nm, single_bulb=config.single_bulb)
+        rig = build_rig(config.rig, sensitivities, **rig_entry(config.rig).synth_arguments(config))
         add_test_lights(rig, config.extra_test_lights, sensitivities)
         library = MaterialLibrary(
             kind=config.resolved_materials(),
@@ -363,13 +361,7 @@ def _contact_lights(rig: Rig) -> List[Tuple[str, np.ndarray, str]]:
         (rig.white_light, rig.light(rig.white_light).spectrum, "rig"),
         (rig.blue_light, rig.light(rig.blue_light).spectrum, "rig"),
     ]
-    if rig.name == "display":
-        lights.append(("PB", rig.light("PB").spectrum, "rig"))
-        lights.append(("UV 365nm*", single_led(365.0), "rig"))  # * not a display light
-    else:
-        lights.append(("led450", single_led(450.0), "rig"))
-        lights.append(("led365", single_led(365.0), "rig"))
-    return lights
+    return lights + [(name, spectrum, "rig") for name, spectrum in rig.contact_lights]
 
 
 def _write_transforms(

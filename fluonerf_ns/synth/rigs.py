@@ -30,6 +30,8 @@ import colour
 import numpy as np
 
 from fluonerf_ns.materials.reflectance import munsell_reflectance
+from fluonerf_ns.rigs import RIGS, rig_entry
+from fluonerf_ns.rigs.registry import load
 from fluonerf_ns.spectra.camera import camera_response
 from fluonerf_ns.spectra.fitting import LightFitConfig, fit_light
 from fluonerf_ns.spectra.grid import WAVELENGTHS_NM, sd_to_grid
@@ -42,7 +44,7 @@ from fluonerf_ns.spectra.lights import (
     single_led,
 )
 
-RIG_NAMES = ("display", "lightstage")
+RIG_NAMES = tuple(RIGS)
 
 #: 16 candidate LED peaks of the light stage (nm)
 CANDIDATE_LED_PEAKS_NM: Tuple[float, ...] = (
@@ -111,6 +113,8 @@ class Rig:
     backdrop: str
     """'wall' (floor and a back wall) or 'floor' (a floor disc only)."""
     description: str = ""
+    contact_lights: Tuple[Tuple[str, np.ndarray], ...] = ()
+    """Lights of the contact sheet beside the white and the blue one (name, spectrum from the rig's emitters)."""
 
     def light(self, name: str) -> RigLight:
         if name not in self.lights:
@@ -339,6 +343,7 @@ def display_rig(
         camera_radius=(1.8, 2.2),
         backdrop="wall",
         description=f"colour display ({display}) in front of the scene; primaries C, M, Y",
+        contact_lights=(("PB", lights["PB"].spectrum), ("UV 365nm*", single_led(365.0))),  # * not a display light
     )
 
 
@@ -435,6 +440,7 @@ def lightstage_rig(
         camera_radius=(1.7, 2.1),
         backdrop="floor",
         description=f"light stage, {len(peaks)} LED peaks {', '.join(f'{p:g}' for p in peaks)} nm",
+        contact_lights=(("led450", single_led(450.0)), ("led365", single_led(365.0))),
     )
 
 
@@ -453,9 +459,9 @@ def add_test_lights(rig: Rig, names: Sequence[str], sensitivities: np.ndarray) -
 
 
 def build_rig(name: str, sensitivities: np.ndarray, **kwargs) -> Rig:
-    """``display_rig`` or ``lightstage_rig`` by name (keyword arguments go to it)."""
-    if name == "display":
-        return display_rig(sensitivities, **kwargs)
-    if name == "lightstage":
-        return lightstage_rig(sensitivities, **kwargs)
-    raise ValueError(f"unknown rig {name!r}; rigs: {', '.join(RIG_NAMES)}")
+    """The synthetic rig of a rig of ``fluonerf_ns.rigs.RIGS`` by name (its builder, e.g. ``display_rig``;
+    keyword arguments go to it, after the entry's fixed ones)."""
+    entry = rig_entry(name)
+    rig = load(entry.synth)(sensitivities, **{**entry.synth_keywords, **kwargs})
+    rig.name = name
+    return rig
