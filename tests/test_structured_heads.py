@@ -454,3 +454,45 @@ def test_a_geometry_warmup_without_structured_heads_or_below_zero_is_refused_bef
         make_pipeline(root, geometry_warmup_iterations=100)
     with pytest.raises(FluoNeRFOptionError, match=r"geometry-warmup-iterations cannot be negative \(0 is off\), got -5"):
         make_pipeline(root, head_type="structured", geometry_warmup_iterations=-5)
+
+
+
+def test_rendering_a_spectrum_in_one_thread_never_changes_what_another_renders(tmp_path):
+    """``render_spectrum_images`` lights the structured heads by other spectra for its own renders only: while
+    one thread renders under changing spectra, another renders the primaries (as the viewer does), many
+    times, and every image of each is exactly one of the images rendered alone."""
+    import threading
+
+    root = write_tiny_dataset(tmp_path / "scene")
+    pipe = make_pipeline(root, head_type="structured", num_dyes=2)
+    model = pipe.model.eval()
+    camera = pipe.datamanager.eval_dataset.cameras[0:1]
+    primaries = np.asarray(model.primary_spectra, np.float64)
+    lights = [np.array([[0.3, 1.2, 0.7], [1.0, 0.0, 0.2], [0.0, 0.0, 2.0]]) @ primaries,
+              np.stack([display_light(p) for p in "RGB"])]
+    alone_primaries = model.render_primary_images(camera)
+    alone = [model.render_spectrum_images(camera, spectra) for spectra in lights]
+    assert not torch.equal(alone[0], alone[1]) and not torch.equal(alone[1], alone_primaries)
+    rounds, failures, seen = 40, [], {"primaries": 0, "spectra": 0}
+
+    def primaries_thread() -> None:
+        for _ in range(rounds):
+            image = model.render_primary_images(camera)
+            seen["primaries"] += 1
+            if not torch.equal(image, alone_primaries):
+                failures.append("the primaries rendered under another thread's spectra")
+
+    def spectra_thread() -> None:
+        for index in range(rounds):
+            image = model.render_spectrum_images(camera, lights[index % 2])
+            seen["spectra"] += 1
+            if not torch.equal(image, alone[index % 2]):
+                failures.append(f"spectra {index % 2} rendered as something else")
+
+    threads = [threading.Thread(target=primaries_thread), threading.Thread(target=spectra_thread)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert seen == {"primaries": rounds, "spectra": rounds} and not failures, (seen, failures[:3])
+    torch.testing.assert_close(model.render_primary_images(camera), alone_primaries, rtol=0, atol=0)

@@ -28,8 +28,9 @@ overall channel scale. The output has the free heads' form: radiance [R, S, C, 3
 from __future__ import annotations
 
 import contextlib
+import threading
 from dataclasses import dataclass
-from typing import Dict, Iterator, Optional
+from typing import Dict, Iterator, NamedTuple, Optional
 
 import numpy as np
 import torch
@@ -155,6 +156,21 @@ class PrimaryResponses:
         return PrimaryResponses(camera_light / self.normalisation, light / self.normalisation, self.camera, self.normalisation)
 
 
+class HeadLights(NamedTuple):
+    """The lights the structured heads' forward renders under (``StructuredRadianceHeads.lights_of``)."""
+
+    camera_light: Tensor
+    """[C, 3, N] camera response to each light, per wavelength (``PrimaryResponses.camera_light``)."""
+    white: Tensor
+    """[C, 3] a white reflector's response to each light."""
+    light: Tensor
+    """[C, N] the lights, normalised as ``camera_light``."""
+
+
+_LIT_BY = threading.local()
+"""Each thread's ``lit_by`` lights, by module: a render in one thread never sees another's."""
+
+
 class StructuredRadianceHeads(nn.Module):
     """Diffuse spectral reflectance + specular + sparse fluorescence, rendered through C primaries.
 
@@ -219,24 +235,37 @@ class StructuredRadianceHeads(nn.Module):
                 nn.init.zeros_(last.bias)
         self.softplus = nn.Softplus()
 
-    def _set_lights(self, responses: PrimaryResponses) -> None:
+    def lights_of(self, responses: PrimaryResponses) -> HeadLights:
+        """The tensors ``forward`` reads of lights ``responses``, on this module's device."""
         device = self.camera_light.device
-        self.camera_light = torch.tensor(responses.camera_light, dtype=torch.float32, device=device)
-        self.white = self.camera_light.sum(-1)
-        self.light = torch.tensor(responses.light, dtype=torch.float32, device=device)
+        camera_light = torch.tensor(responses.camera_light, dtype=torch.float32, device=device)
+        return HeadLights(camera_light, camera_light.sum(-1), torch.tensor(responses.light, dtype=torch.float32, device=device))
+
+    def current_lights(self) -> HeadLights:
+        """The lights ``forward`` uses when given none: those of the innermost ``lit_by`` of this thread, else the primaries."""
+        lit = getattr(_LIT_BY, "lights", {}).get(id(self))
+        return lit if lit is not None else HeadLights(self.camera_light, self.white, self.light)
 
     @contextlib.contextmanager
     def lit_by(self, light_spectra: np.ndarray) -> Iterator[None]:
-        """Within this block the heads' C 'primaries' are ``light_spectra`` [C, N] (each at its coefficient
-        scale): the radiance under any spectrum, from the learned reflectance, specular and dyes, with no
-        fit onto the primaries. Only the lights change; every learned quantity stays."""
+        """Within this block, in this thread, the heads' C 'primaries' are ``light_spectra`` [C, N] (each at its
+        coefficient scale): the radiance under any spectrum, from the learned reflectance, specular and dyes,
+        with no fit onto the primaries. Nothing of the module changes: another thread (the viewer's render)
+        meanwhile still renders the primaries."""
         if np.shape(light_spectra) != tuple(self.light.shape):
             raise ValueError(f"lit_by: {self.light.shape[0]} spectra of {self.light.shape[1]} samples expected, got {np.shape(light_spectra)}")
+        lit = getattr(_LIT_BY, "lights", None)
+        if lit is None:
+            lit = _LIT_BY.lights = {}
+        previous = lit.get(id(self))
+        lit[id(self)] = self.lights_of(self.responses.for_lights(light_spectra))
         try:
-            self._set_lights(self.responses.for_lights(light_spectra))
             yield
         finally:
-            self._set_lights(self.responses)
+            if previous is None:
+                lit.pop(id(self), None)
+            else:
+                lit[id(self)] = previous
 
     def dye_spectra(self) -> Dict[str, Tensor]:
         """The dyes' absorption and emission spectra [J, N] (non-negative), for plots."""
@@ -244,17 +273,19 @@ class StructuredRadianceHeads(nn.Module):
             return {}
         return {"absorption": self.softplus(self.absorption_logits), "emission": self.softplus(self.emission_logits)}
 
-    def forward(self, geo_features: Tensor, encoded_directions: Tensor) -> Dict[str, Tensor]:
-        """Radiance [R, S, C, 3] (and the fluorescent part, and the dye amounts) from per-sample features."""
+    def forward(self, geo_features: Tensor, encoded_directions: Tensor, lights: Optional[HeadLights] = None) -> Dict[str, Tensor]:
+        """Radiance [R, S, C, 3] (and the fluorescent part, and the dye amounts) from per-sample features,
+        under ``lights`` (default: ``current_lights()``, the primaries outside a ``lit_by``)."""
+        lights = self.current_lights() if lights is None else lights
         shape = geo_features.shape[:-1]
         geo = geo_features.reshape(-1, geo_features.shape[-1])
         gain = torch.exp(self.log_gain)
         diffuse_out = self.diffuse(geo).float()
         reflectance = torch.sigmoid(diffuse_out[:, : self.basis.shape[0]] @ self.basis)  # [P, N] in [0, 1]
-        radiance = torch.einsum("pn,ckn->pck", reflectance, self.camera_light)
+        radiance = torch.einsum("pn,ckn->pck", reflectance, lights.camera_light)
         view = torch.cat([geo, encoded_directions.reshape(len(geo), -1)], dim=-1)
         shine = self.softplus(self.specular(view).float() + self.specular_offset)
-        radiance = radiance + shine[:, :, None] * self.white[None]
+        radiance = radiance + shine[:, :, None] * lights.white[None]
         outputs: Dict[str, Tensor] = {}
         if self.residual is not None:
             residual = RESIDUAL_OUTPUT_SCALE * self.residual(view).float().view(-1, self.num_primaries, 3)
@@ -266,7 +297,7 @@ class StructuredRadianceHeads(nn.Module):
                 amount_logits = amount_logits + self.amount_offset
             amounts = self.softplus(amount_logits)  # [P, J]
             spectra = self.dye_spectra()
-            absorbed = spectra["absorption"] @ self.light.T * WAVELENGTH_STEP_NM  # [J, C]
+            absorbed = spectra["absorption"] @ lights.light.T * WAVELENGTH_STEP_NM  # [J, C]
             emitted = spectra["emission"] @ self.camera.T * WAVELENGTH_STEP_NM  # [J, 3]
             emitted = emitted / emitted.sum(-1, keepdim=True).clamp_min(1e-8)  # the amount carries the scale
             fluorescent = torch.einsum("pj,jc,jk->pck", amounts, absorbed, emitted)

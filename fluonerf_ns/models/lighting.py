@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Dict, Iterator, List, Literal, Optional, Tuple
@@ -74,6 +75,10 @@ def viewer_rank() -> bool:
     return not (torch.distributed.is_available() and torch.distributed.is_initialized()) or torch.distributed.get_rank() == 0
 
 
+_PRIMARY_STACKS = threading.local()
+"""Each thread's ``primary_stack()`` depth, by model."""
+
+
 class LightingMixin(ModelHostBase):
     """Mixed into a nerfstudio Model (``models/host.py``: what it reads of it). Expects
     ``self.kwargs['metadata']['fluonerf']`` from the dataparser."""
@@ -108,7 +113,6 @@ class LightingMixin(ModelHostBase):
         self.relight_names = list(relight)
         relight_tensor = torch.tensor([relight[n] for n in self.relight_names], dtype=torch.float32)
         self.register_buffer("relight_coeffs", relight_tensor.reshape(len(self.relight_names), num_primaries))
-        self._return_primary_stack = False
         from fluonerf_ns.spectra.display_transform import DisplayTransform
 
         self.display_transform = DisplayTransform(
@@ -233,12 +237,21 @@ class LightingMixin(ModelHostBase):
 
     @contextlib.contextmanager
     def primary_stack(self) -> Iterator[None]:
-        """Within this block, outputs carry ``primary_linear``: the C linear images, [..., C*3]."""
-        previous, self._return_primary_stack = self._return_primary_stack, True
+        """Within this block, this thread's outputs carry ``primary_linear``: the C linear images, [..., C*3]
+        (another thread's, e.g. training beside the viewer's render, do not change)."""
+        depths = _PRIMARY_STACKS.__dict__.setdefault("depths", {})
+        depths[id(self)] = depths.get(id(self), 0) + 1
         try:
             yield
         finally:
-            self._return_primary_stack = previous
+            depths[id(self)] -= 1
+            if not depths[id(self)]:
+                del depths[id(self)]
+
+    @property
+    def _return_primary_stack(self) -> bool:
+        """Whether this thread is inside ``primary_stack()``."""
+        return id(self) in getattr(_PRIMARY_STACKS, "depths", {})
 
     @torch.no_grad()
     def render_primary_images(self, camera) -> Tensor:
