@@ -15,7 +15,7 @@ which 'at least as good as' accepts.
 
 from __future__ import annotations
 
-from typing import Callable, Dict, List, Optional, Sequence
+from typing import Callable, Dict, Iterator, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -45,6 +45,16 @@ def _our_heads(results: Dict) -> List[str]:
     """The kinds of fluonerf radiance heads the findings are tested for, the paper's first."""
     present = {r.get("heads", "free") for r in results["runs"].values() if r["family"] == "fluonerf"}
     return [h for h in ("free", "structured") if h in present]
+
+
+def _run_pairs(results: Dict, other: str, fluorescent: bool) -> Iterator[Tuple[str, str, str, Dict, Dict]]:
+    """(scene, backbone, heads, our run on the primaries, the ``other`` family's run) for every scene of
+    the kind (fluorescent or not), backbone and kind of our heads where both ran."""
+    for scene in _scenes(results, fluorescent=fluorescent):
+        for backbone, heads in [(b, h) for b in _backbones(results) for h in _our_heads(results)]:
+            ours, theirs = find_run(results, scene, "fluonerf", backbone, "primaries", heads), find_run(results, scene, other, backbone)
+            if ours is not None and theirs is not None:
+                yield scene, backbone, heads, ours, theirs
 
 
 def _value(summary: Dict, light: str, key: str = "psnr") -> float:
@@ -120,42 +130,38 @@ def _summary_1(r: Dict) -> str:
 def finding_1(results: Dict) -> Dict:
     """Fluorescent scenes: fluonerf beats W-NeRF, most of all under blue, violet and green lights."""
     rows = []
-    for scene in _scenes(results, fluorescent=True):
+    for scene, backbone, heads, ours, wnerf in _run_pairs(results, "wnerf", fluorescent=True):
         rig = results["scenes"][scene]["rig"]
-        for backbone, heads in [(b, h) for b in _backbones(results) for h in _our_heads(results)]:
-            ours, wnerf = find_run(results, scene, "fluonerf", backbone, "primaries", heads), find_run(results, scene, "wnerf", backbone)
-            if ours is None or wnerf is None:
-                continue
-            short, long = RIGS[rig].short_lights, RIGS[rig].long_lights
-            gaps = _gaps(final(ours), final(wnerf))
-            short, long = tuple(l for l in short if l in gaps), tuple(l for l in long if l in gaps)
-            ceiling = results["references"].get(scene, {}).get("oracle_white_balance", {})
-            reflective = find_run(results, scene, "fluonerf", backbone, "primaries", "reflective") if heads == "structured" else None
-            rows.append(
-                {
-                    "scene": scene,
-                    "backbone": backbone,
-                    "heads": heads,
-                    "ours": ours["name"],
-                    "margin_db": margin_db(ours, wnerf),
-                    "gap_fluorescent_vs_reflective_db": (
-                        _value(final(ours), "all", "psnr_fluorescent") - _value(final(reflective), "all", "psnr_fluorescent")
-                        if reflective else float("nan")
-                    ),
-                    "margin_fluorescent_vs_reflective_db": margin_db(ours, reflective, key="psnr_fluorescent") if reflective else float("nan"),
-                    "wb_ceiling_short_db": _mean([_value(ceiling, l) for l in short]),
-                    "wb_ceiling_long_db": _mean([_value(ceiling, l) for l in long if np.isfinite(_value(ceiling, l))]),
-                    "wb_ceiling_fluorescent_db": _mean([_value(ceiling, l, "psnr_fluorescent") for l in ceiling if l != "all"]),
-                    "gap_all_db": gaps.get("all", float("nan")),
-                    "gap_short_db": _mean([gaps.get(l, float("nan")) for l in short]),
-                    "gap_long_db": _mean([gaps.get(l, float("nan")) for l in long]),
-                    "gap_fluorescent_db": _value(final(ours), "all", "psnr_fluorescent") - _value(final(wnerf), "all", "psnr_fluorescent"),
-                    "gap_delta_e": _value(final(wnerf), "all", "delta_e2000") - _value(final(ours), "all", "delta_e2000"),
-                    "per_light_db": gaps,
-                    "short_lights": list(short),
-                    "long_lights": list(long),
-                }
-            )
+        short, long = RIGS[rig].short_lights, RIGS[rig].long_lights
+        gaps = _gaps(final(ours), final(wnerf))
+        short, long = tuple(l for l in short if l in gaps), tuple(l for l in long if l in gaps)
+        ceiling = results["references"].get(scene, {}).get("oracle_white_balance", {})
+        reflective = find_run(results, scene, "fluonerf", backbone, "primaries", "reflective") if heads == "structured" else None
+        rows.append(
+            {
+                "scene": scene,
+                "backbone": backbone,
+                "heads": heads,
+                "ours": ours["name"],
+                "margin_db": margin_db(ours, wnerf),
+                "gap_fluorescent_vs_reflective_db": (
+                    _value(final(ours), "all", "psnr_fluorescent") - _value(final(reflective), "all", "psnr_fluorescent")
+                    if reflective else float("nan")
+                ),
+                "margin_fluorescent_vs_reflective_db": margin_db(ours, reflective, key="psnr_fluorescent") if reflective else float("nan"),
+                "wb_ceiling_short_db": _mean([_value(ceiling, l) for l in short]),
+                "wb_ceiling_long_db": _mean([_value(ceiling, l) for l in long if np.isfinite(_value(ceiling, l))]),
+                "wb_ceiling_fluorescent_db": _mean([_value(ceiling, l, "psnr_fluorescent") for l in ceiling if l != "all"]),
+                "gap_all_db": gaps.get("all", float("nan")),
+                "gap_short_db": _mean([gaps.get(l, float("nan")) for l in short]),
+                "gap_long_db": _mean([gaps.get(l, float("nan")) for l in long]),
+                "gap_fluorescent_db": _value(final(ours), "all", "psnr_fluorescent") - _value(final(wnerf), "all", "psnr_fluorescent"),
+                "gap_delta_e": _value(final(wnerf), "all", "delta_e2000") - _value(final(ours), "all", "delta_e2000"),
+                "per_light_db": gaps,
+                "short_lights": list(short),
+                "long_lights": list(long),
+            }
+        )
     def criteria(group):
         return (
             all(r["gap_all_db"] > r["margin_db"] for r in group),  # beats W-NeRF, beyond the seed spread
@@ -177,30 +183,26 @@ def _summary_2(r: Dict) -> str:
 def finding_2(results: Dict) -> Dict:
     """fluonerf beats RGB-NeRF, whose extra error sits at depth edges."""
     rows = []
-    for scene in _scenes(results, fluorescent=True):
-        for backbone, heads in [(b, h) for b in _backbones(results) for h in _our_heads(results)]:
-            ours, rgb = find_run(results, scene, "fluonerf", backbone, "primaries", heads), find_run(results, scene, "rgbnerf", backbone)
-            if ours is None or rgb is None:
-                continue
-            a, b = final(ours)["all"], final(rgb)["all"]
-            excess = b.get("sse_per_pixel", float("nan")) - a.get("sse_per_pixel", float("nan"))
-            excess_edges = b.get("sse_edges_per_pixel", float("nan")) - a.get("sse_edges_per_pixel", float("nan"))
-            rows.append(
-                {
-                    "scene": scene,
-                    "backbone": backbone,
-                    "heads": heads,
-                    "ours": ours["name"],
-                    "margin_db": margin_db(ours, rgb),
-                    "gap_all_db": a["psnr"] - b["psnr"],
-                    "gap_edges_db": a.get("psnr_edges", float("nan")) - b.get("psnr_edges", float("nan")),
-                    "gap_nonedges_db": a.get("psnr_nonedges", float("nan")) - b.get("psnr_nonedges", float("nan")),
-                    "edge_pixel_fraction": a.get("edge_pixel_fraction", float("nan")),
-                    "excess_error_share_at_edges": excess_edges / excess if excess > 0 else float("nan"),
-                    "rgbnerf_error_share_at_edges": b.get("sse_edges_per_pixel", float("nan")) / b.get("sse_per_pixel", float("nan")),
-                    "fluonerf_error_share_at_edges": a.get("sse_edges_per_pixel", float("nan")) / a.get("sse_per_pixel", float("nan")),
-                }
-            )
+    for scene, backbone, heads, ours, rgb in _run_pairs(results, "rgbnerf", fluorescent=True):
+        a, b = final(ours)["all"], final(rgb)["all"]
+        excess = b.get("sse_per_pixel", float("nan")) - a.get("sse_per_pixel", float("nan"))
+        excess_edges = b.get("sse_edges_per_pixel", float("nan")) - a.get("sse_edges_per_pixel", float("nan"))
+        rows.append(
+            {
+                "scene": scene,
+                "backbone": backbone,
+                "heads": heads,
+                "ours": ours["name"],
+                "margin_db": margin_db(ours, rgb),
+                "gap_all_db": a["psnr"] - b["psnr"],
+                "gap_edges_db": a.get("psnr_edges", float("nan")) - b.get("psnr_edges", float("nan")),
+                "gap_nonedges_db": a.get("psnr_nonedges", float("nan")) - b.get("psnr_nonedges", float("nan")),
+                "edge_pixel_fraction": a.get("edge_pixel_fraction", float("nan")),
+                "excess_error_share_at_edges": excess_edges / excess if excess > 0 else float("nan"),
+                "rgbnerf_error_share_at_edges": b.get("sse_edges_per_pixel", float("nan")) / b.get("sse_per_pixel", float("nan")),
+                "fluonerf_error_share_at_edges": a.get("sse_edges_per_pixel", float("nan")) / a.get("sse_per_pixel", float("nan")),
+            }
+        )
     def criteria(group):
         return (
             all(r["gap_all_db"] > r["margin_db"] for r in group),  # beats RGB-NeRF, beyond the seed spread
@@ -298,27 +300,23 @@ def _summary_4(r: Dict) -> str:
 def finding_4(results: Dict) -> Dict:
     """Purely reflective scene: fluonerf at least as good as W-NeRF."""
     rows = []
-    for scene in _scenes(results, fluorescent=False):
-        for backbone, heads in [(b, h) for b in _backbones(results) for h in _our_heads(results)]:
-            ours, wnerf = find_run(results, scene, "fluonerf", backbone, "primaries", heads), find_run(results, scene, "wnerf", backbone)
-            if ours is None or wnerf is None:
-                continue
-            gaps = _gaps(final(ours), final(wnerf))
-            rows.append(
-                {
-                    "scene": scene,
-                    "backbone": backbone,
-                    "heads": heads,
-                    "ours": ours["name"],
-                    "margin_db": margin_db(ours, wnerf),
-                    "gap_all_db": gaps["all"],
-                    "gap_delta_e": _value(final(wnerf), "all", "delta_e2000") - _value(final(ours), "all", "delta_e2000"),
-                    "per_light_db": gaps,
-                    "oracle_white_balance_psnr": _mean(
-                        [v.get("psnr", float("nan")) for l, v in results["references"].get(scene, {}).get("oracle_white_balance", {}).items() if l != "all"]
-                    ),
-                }
-            )
+    for scene, backbone, heads, ours, wnerf in _run_pairs(results, "wnerf", fluorescent=False):
+        gaps = _gaps(final(ours), final(wnerf))
+        rows.append(
+            {
+                "scene": scene,
+                "backbone": backbone,
+                "heads": heads,
+                "ours": ours["name"],
+                "margin_db": margin_db(ours, wnerf),
+                "gap_all_db": gaps["all"],
+                "gap_delta_e": _value(final(wnerf), "all", "delta_e2000") - _value(final(ours), "all", "delta_e2000"),
+                "per_light_db": gaps,
+                "oracle_white_balance_psnr": _mean(
+                    [v.get("psnr", float("nan")) for l, v in results["references"].get(scene, {}).get("oracle_white_balance", {}).items() if l != "all"]
+                ),
+            }
+        )
     # not worse than W-NeRF beyond the seed spread
     return _conclude(4, rows, lambda group: (all(r["gap_all_db"] >= -r["margin_db"] for r in group),), _summary_4)
 

@@ -23,7 +23,7 @@ import tempfile
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Dict, Iterator, List, Literal, Optional, Union
+from typing import Any, Callable, Dict, Iterator, List, Literal, Optional, Tuple, Union
 
 import tyro
 from typing_extensions import Annotated
@@ -105,11 +105,35 @@ def _no_flag(kind):
     return tyro.conf.FlagConversionOff[kind]
 
 
+@dataclass
+class _HiddenRenderFlags:
+    """ns-render's options the three subcommands take but do not show (the first base: these win)."""
+
+    render_nearest_camera: _no_flag(bool) = False  # type: ignore[valid-type]
+    """Whether to render the nearest training camera to the rendered camera."""
+    check_occlusions: _no_flag(bool) = False  # type: ignore[valid-type]
+    """If true, checks line-of-sight occlusions when computing camera distance and rejects cameras not visible to each other"""
+    colormap_options: _no_flag(colormaps.ColormapOptions) = colormaps.ColormapOptions()  # type: ignore[valid-type]
+    """Colormap options."""
+
+
 class _RelitMixin:
     """The light handling shared by the three subcommands (mixed into ns-render's classes)."""
 
     def _context(self, model) -> LightContext:
         return LightContext.from_model(model)
+
+    def _relit_main(self, plain_main: Callable[[], None], path: Callable[[Any], Tuple[Any, float]]) -> None:
+        """ns-render's ``plain_main`` when no light is asked for; else the cameras and seconds ``path(pipeline)``
+        gives, rendered under the lights (a path of cameras without lights of its own)."""
+        ensure_ffmpeg_on_path()
+        if not self._relit_requested():
+            return self._plain_ns_render(plain_main)
+        self._check_supported()
+        pipeline = _eval_setup(self.load_config, self.eval_num_rays_per_chunk, "test")  # type: ignore[attr-defined]
+        cameras, seconds = path(pipeline)
+        tracks = self._tracks(pipeline.model, int(cameras.size), None, Path.cwd())
+        self._render(pipeline, cameras, tracks, seconds)
 
     def _tracks(self, model, num_frames: int, keys: Optional[List[LightKey]], base_dir: Path) -> List[LightTrack]:
         context = self._context(model)
@@ -219,17 +243,11 @@ def _eval_setup(config: Path, eval_num_rays_per_chunk: Optional[int], test_mode:
 
 
 @dataclass
-class RelitCameraPath(RelightOptions, RenderCameraPath, _RelitMixin):
+class RelitCameraPath(_HiddenRenderFlags, RelightOptions, RenderCameraPath, _RelitMixin):
     """Render a camera path (from the viewer or written by hand); keyframes may carry lights."""
 
     lights_from_path: bool = True
     """Use the lights in the camera-path JSON (keyframes[k].light, camera_path[i].light, light_keyframes, light)."""
-    render_nearest_camera: _no_flag(bool) = False  # type: ignore[valid-type]
-    """Whether to render the nearest training camera to the rendered camera."""
-    check_occlusions: _no_flag(bool) = False  # type: ignore[valid-type]
-    """If true, checks line-of-sight occlusions when computing camera distance and rejects cameras not visible to each other"""
-    colormap_options: _no_flag(colormaps.ColormapOptions) = colormaps.ColormapOptions()  # type: ignore[valid-type]
-    """Colormap options."""
 
     def main(self) -> None:
         ensure_ffmpeg_on_path()
@@ -265,59 +283,39 @@ def _json_has_lights(camera_json: dict) -> bool:
 
 
 @dataclass
-class RelitInterpolated(RelightOptions, RenderInterpolated, _RelitMixin):
+class RelitInterpolated(_HiddenRenderFlags, RelightOptions, RenderInterpolated, _RelitMixin):
     """Render a trajectory that interpolates between training or eval cameras, under lights."""
 
     order_poses: _no_flag(bool) = False  # type: ignore[valid-type]
     """Whether to order camera poses by proximity."""
-    render_nearest_camera: _no_flag(bool) = False  # type: ignore[valid-type]
-    """Whether to render the nearest training camera to the rendered camera."""
-    check_occlusions: _no_flag(bool) = False  # type: ignore[valid-type]
-    """If true, checks line-of-sight occlusions when computing camera distance and rejects cameras not visible to each other"""
-    colormap_options: _no_flag(colormaps.ColormapOptions) = colormaps.ColormapOptions()  # type: ignore[valid-type]
-    """Colormap options."""
 
     def main(self) -> None:
-        ensure_ffmpeg_on_path()
-        if not self._relit_requested():
-            return self._plain_ns_render(super().main)
-        self._check_supported()
+        self._relit_main(super().main, self._path)
+
+    def _path(self, pipeline):
         from nerfstudio.cameras.camera_paths import get_interpolated_camera_path
 
-        pipeline = _eval_setup(self.load_config, self.eval_num_rays_per_chunk, "test")
         dataset = pipeline.datamanager.eval_dataset if self.pose_source == "eval" else pipeline.datamanager.train_dataset
         assert dataset is not None
         cameras = dataset.cameras
         seconds = self.interpolation_steps * len(cameras) / self.frame_rate
-        camera_path = get_interpolated_camera_path(cameras=cameras, steps=self.interpolation_steps, order_poses=self.order_poses)
-        tracks = self._tracks(pipeline.model, int(camera_path.size), None, Path.cwd())
-        self._render(pipeline, camera_path, tracks, seconds)
+        return get_interpolated_camera_path(cameras=cameras, steps=self.interpolation_steps, order_poses=self.order_poses), seconds
 
 
 @dataclass
-class RelitSpiral(RelightOptions, SpiralRender, _RelitMixin):
+class RelitSpiral(_HiddenRenderFlags, RelightOptions, SpiralRender, _RelitMixin):
     """Render a spiral trajectory around the first eval camera, under lights."""
 
-    render_nearest_camera: _no_flag(bool) = False  # type: ignore[valid-type]
-    """Whether to render the nearest training camera to the rendered camera."""
-    check_occlusions: _no_flag(bool) = False  # type: ignore[valid-type]
-    """If true, checks line-of-sight occlusions when computing camera distance and rejects cameras not visible to each other"""
-    colormap_options: _no_flag(colormaps.ColormapOptions) = colormaps.ColormapOptions()  # type: ignore[valid-type]
-    """Colormap options."""
 
     def main(self) -> None:
-        ensure_ffmpeg_on_path()
-        if not self._relit_requested():
-            return self._plain_ns_render(super().main)
-        self._check_supported()
+        self._relit_main(super().main, self._path)
+
+    def _path(self, pipeline):
         from fluonerf_ns.render.spiral import upright_spiral_path
 
-        pipeline = _eval_setup(self.load_config, self.eval_num_rays_per_chunk, "test")
         steps = int(self.frame_rate * self.seconds)
         camera_start, _ = pipeline.datamanager.eval_dataloader.get_camera(image_idx=0)
-        camera_path = upright_spiral_path(camera_start, steps=steps, radius=self.radius)  # nerfstudio's rolls
-        tracks = self._tracks(pipeline.model, int(camera_path.size), None, Path.cwd())
-        self._render(pipeline, camera_path, tracks, self.seconds)
+        return upright_spiral_path(camera_start, steps=steps, radius=self.radius), self.seconds  # nerfstudio's rolls
 
 
 Commands = Union[
