@@ -45,6 +45,12 @@ def _adam(lr: float, lr_final: float, max_steps: int) -> dict:
     }
 
 
+def _nerfacto_optimizers(lr_final: float, max_steps: int, camera_steps: int) -> dict:
+    """nerfacto's optimizers: proposal networks and fields from 1e-2 to ``lr_final``, the camera from 1e-3 to 1e-4."""
+    return {"proposal_networks": _adam(1e-2, lr_final, max_steps), "fields": _adam(1e-2, lr_final, max_steps),
+            "camera_opt": _adam(1e-3, 1e-4, camera_steps)}
+
+
 def _trainer(method_name: str, model, rays_per_batch: int, optimizers: dict, **schedule) -> FluoNeRFTrainerConfig:
     """A fluonerf method: the fluonerf data, the per-light pipeline, the viewer at the model's eval chunk,
     atomic checkpoints (``method_configs/trainer.py``)."""
@@ -67,11 +73,7 @@ fluonerf_config = _trainer(
         implementation="tcnn",  # falls back to torch, with nerfstudio's warning, without tiny-cuda-nn
     ),
     rays_per_batch=4096,
-    optimizers={
-        "proposal_networks": _adam(1e-2, 1e-4, 200000),
-        "fields": _adam(1e-2, 1e-4, 200000),
-        "camera_opt": _adam(1e-3, 1e-4, 5000),
-    },
+    optimizers=_nerfacto_optimizers(1e-4, 200000, camera_steps=5000),
     steps_per_eval_batch=500,
     steps_per_save=2000,
     max_num_iterations=30000,
@@ -99,11 +101,7 @@ fluonerf_cpu_config = _trainer(
         camera_optimizer=CameraOptimizerConfig(mode="off"),
     ),
     rays_per_batch=1024,
-    optimizers={
-        "proposal_networks": _adam(1e-2, 1e-3, 2000),
-        "fields": _adam(1e-2, 1e-3, 2000),
-        "camera_opt": _adam(1e-3, 1e-4, 2000),
-    },
+    optimizers=_nerfacto_optimizers(1e-3, 2000, camera_steps=2000),
     steps_per_eval_batch=250,
     steps_per_eval_image=1000,
     steps_per_eval_all_images=1000000,
