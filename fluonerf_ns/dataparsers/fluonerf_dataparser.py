@@ -25,7 +25,7 @@ from rich.markup import escape
 from fluonerf_ns.data.image_io import default_encoding, image_header
 from fluonerf_ns.lights.context import LightContext, load_primary_spectra
 from fluonerf_ns.lights.errors import FluoNeRFDataError, where
-from fluonerf_ns.lights.names import COEFFS_KEY, check_light_output_names  # COEFFS_KEY also for fluonerf-export, which imports it from here
+from fluonerf_ns.lights.names import COEFFS_KEY, check_light_output_names
 from fluonerf_ns.lights.numbers import float32_number
 from fluonerf_ns.lights.spec import resolve_light
 from fluonerf_ns.spectra.camera import camera_sensitivities

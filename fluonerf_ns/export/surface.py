@@ -14,9 +14,8 @@ from typing import Optional
 import numpy as np
 import torch
 
-from fluonerf_ns.dataparsers.fluonerf_dataparser import COEFFS_KEY
 from fluonerf_ns.lights.compose import unpack_primary_stack
-from fluonerf_ns.lights.names import PRIMARY_STACK
+from fluonerf_ns.lights.names import COEFFS_KEY, PRIMARY_STACK
 
 
 @dataclass
