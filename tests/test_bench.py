@@ -113,7 +113,7 @@ def test_quick_path_on_tiny_scenes_writes_its_files_and_ns_eval_reads_a_run(unin
 
     # record.json: the run in the committed-records format, metrics and timings only, and the page and figures it gives
     from fluonerf_ns.results.cli import Results
-    from fluonerf_ns.results.records import read_records
+    from fluonerf_ns.utils.records import read_records
 
     records = tmp_path / "records"
     records.mkdir()

@@ -63,7 +63,7 @@ def test_viewer_frame_size_is_max_res_along_the_longer_side():
 
 def test_the_cost_table_becomes_a_run_record_with_the_same_rows(tmp_path):
     from fluonerf_ns.bench.costs import CostsCommand
-    from fluonerf_ns.results.records import read_records
+    from fluonerf_ns.utils.records import read_records
 
     measured = _measured()
     result = {"measured": measured, "summary": summarise(measured, 4), "settings": {"num_lights": 4},

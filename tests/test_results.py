@@ -12,7 +12,7 @@ import pytest
 
 from fluonerf_ns.results.cli import Results
 from fluonerf_ns.results.markdown import results_page
-from fluonerf_ns.results.records import RecordError, read_records, write_record
+from fluonerf_ns.utils.records import RecordError, read_records, write_record
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -371,14 +371,14 @@ class ViewerBenchmark:
             self.json.parent.mkdir(parents=True, exist_ok=True)
             self.json.write_text(json.dumps(result, indent=1))
         if self.record is not None and self.browser:
-            from fluonerf_ns.results.records import write_record
+            from fluonerf_ns.utils.records import write_record
 
             write_record(self.latency_record(result), self.record)
             print(f"wrote {self.record}")
 
     def latency_record(self, result: Dict) -> Dict:
-        """The browser figures as a table record (fluonerf_ns.results.records)."""
-        from fluonerf_ns.results.provenance import machine_description, source_commit
+        """The browser figures as a table record (fluonerf_ns.utils.records)."""
+        from fluonerf_ns.utils.provenance import machine_description, source_commit
 
         rows = [
             [f"Max res {size} ({', '.join(row['frames'])})", row["p50_ms"], row["p95_ms"], row["max_ms"], self.changes, ""]

@@ -260,7 +260,7 @@ def _write_atomic(path: Path, text: str) -> None:
 def _write_record(results: Dict, out: Path) -> None:
     """OUTPUT_DIR/record.json: the run's metrics and timings in the committed-records format (docs/records/)."""
     from fluonerf_ns.results.bench_record import bench_record
-    from fluonerf_ns.results.records import write_record
+    from fluonerf_ns.utils.records import write_record
 
     command = results.get("meta", {}).get("command") or shlex.join(["fluonerf-bench", *sys.argv[1:]])
     write_record(bench_record(results, command), out / "record.json")

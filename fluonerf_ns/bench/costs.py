@@ -425,7 +425,7 @@ class CostsCommand:
         """OUTPUT_DIR/record.json: the cost table as a run record (the format of docs/records/)."""
         import sys
 
-        from fluonerf_ns.results.records import table_record, write_record
+        from fluonerf_ns.utils.records import table_record, write_record
 
         rows = [[cell.strip() for cell in line.strip().strip("|").split(" | ")] for line in format_table(result).splitlines()[2:]]
         rows = [[what, float(wall), float(cpu), unit, note] for what, wall, cpu, unit, note in rows]

@@ -83,7 +83,7 @@ class OracleFits:
         if self.record is not None:
             import sys
 
-            from fluonerf_ns.results.records import table_record, write_record
+            from fluonerf_ns.utils.records import table_record, write_record
 
             columns = ["test light", *(f"{name} fit, {self.metric}" for name in results)]
             rows = [[light, *(round(float(results[f][light][self.metric]), 2) for f in results)] for light in lights]

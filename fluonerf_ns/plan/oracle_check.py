@@ -165,7 +165,7 @@ class PlanOracleCheck:
     def write_record(self, results: Dict) -> None:
         import sys
 
-        from fluonerf_ns.results.records import table_record, write_record
+        from fluonerf_ns.utils.records import table_record, write_record
 
         scored_on = "the scene's materials" if self.planner_scene_materials else (
             ", ".join(self.planner_materials) if self.planner_materials else "the fit's reference families")

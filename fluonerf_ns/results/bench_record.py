@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Any, Dict, Mapping
 
-from fluonerf_ns.results.provenance import machine_description, source_commit
+from fluonerf_ns.utils.provenance import machine_description, source_commit
 
 OVERALL_KEYS = ("psnr", "ssim", "psnr_linear", "delta_e2000", "psnr_fluorescent", "psnr_edges", "psnr_nonedges")
 """Metrics kept for all test lights together; per light only the PSNR."""

@@ -18,7 +18,7 @@ from typing import Dict
 import tyro
 
 from fluonerf_ns.results.markdown import results_page
-from fluonerf_ns.results.records import Record, RecordError, read_records
+from fluonerf_ns.utils.records import Record, RecordError, read_records
 
 FIGURES = ("error_vs_time", "error_vs_cpu_time", "per_light")
 

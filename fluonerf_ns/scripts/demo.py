@@ -232,8 +232,8 @@ class Demo:
         """``record.json``: the demo's result in the committed-records format (docs/records/demo.json)."""
         import shlex
 
-        from fluonerf_ns.results.provenance import machine_description, source_commit
-        from fluonerf_ns.results.records import write_record
+        from fluonerf_ns.utils.provenance import machine_description, source_commit
+        from fluonerf_ns.utils.records import write_record
 
         overall = summary["all"]
         lights = len([name for name in summary if name != "all"])

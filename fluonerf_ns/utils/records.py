@@ -6,7 +6,7 @@ which machine, and holds the figures themselves in one of these kinds:
 ``table``
     ``columns`` (cell titles) and ``rows`` (lists of cells, numbers or text): any figure, any new kind of row.
 ``bench``
-    ``bench``: a ``fluonerf-bench`` run made compact (``bench_record.compact_results``); the page shows its
+    ``bench``: a ``fluonerf-bench`` run made compact (``results/bench_record.py``: ``compact_results``); the page shows its
     table per scene and ``fluonerf-results`` redraws its figures.
 ``pending``
     a figure with no stored record yet: the page says so and gives the command that would make it.
@@ -101,7 +101,7 @@ def table_record(section: str, title: str, command: Sequence[str], columns: List
     """A 'table' record of a command run in this process (its commit and machine filled in)."""
     import shlex
 
-    from fluonerf_ns.results.provenance import machine_description, source_commit
+    from fluonerf_ns.utils.provenance import machine_description, source_commit
 
     record = {"kind": "table", "section": section, "title": title, "command": shlex.join(command), "commit": source_commit(),
               "machine": machine_description(device), "order": order, "columns": columns, "rows": rows}
