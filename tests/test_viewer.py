@@ -15,6 +15,7 @@ from fluonerf_ns.viewer.controls import CPU_MAX_RES, DISPLAY_OPTIONS, LABEL_DISP
 from fluonerf_ns.viewer.panel import RelightingPanel
 from fluonerf_ns.viewer.cache import camera_key
 from fluonerf_ns.viewer.relight import (
+    FAMILY_SOURCES,
     SOURCE_BLACKBODY,
     SOURCE_LED,
     SOURCE_MANUAL,
@@ -93,7 +94,9 @@ def test_hand_set_weights_are_the_light(display_relighter):
 
 def test_presets_cover_illuminants_leds_relight_lights_and_each_primary(display_relighter):
     options = display_relighter.source_options()
-    assert options[:4] == [SOURCE_WHITE, SOURCE_LED, SOURCE_BLACKBODY, SOURCE_MANUAL]
+    # white, one source per light family (lights/families.py), hand-set weights, then the presets
+    assert options[: len(FAMILY_SOURCES) + 2] == [SOURCE_WHITE, *FAMILY_SOURCES, SOURCE_MANUAL]
+    assert options[1:3] == [SOURCE_LED, SOURCE_BLACKBODY]
     for expected in ["CIE D65", "CIE A", "CIE FL2", "CIE LED-B3", "LED 405 nm", "Data set: warm", "Primary C alone"]:
         assert expected in options
     assert weight_slider_max(display_relighter) >= 4 * display_relighter.light(LightChoice(source="Primary Y alone")).coeffs.max() - 1e-9
