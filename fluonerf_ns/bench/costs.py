@@ -41,10 +41,11 @@ import numpy as np
 import torch
 import tyro
 
+from fluonerf_ns.rigs import RIGS as RIG_ENTRIES
 from fluonerf_ns.synth.scenes import SceneName
 
-RIGS = {"display": 3, "lightstage": 12}
-"""The two rigs compared and their number of primaries."""
+RIGS = {name: RIG_ENTRIES[name].num_primaries for name in ("display", "lightstage")}
+"""The two rigs compared (``fluonerf_ns.rigs``) and their number of primaries."""
 
 
 @dataclass
@@ -424,7 +425,7 @@ class CostsCommand:
         """OUTPUT_DIR/record.json: the cost table as a run record (the format of docs/records/)."""
         import sys
 
-        from fluonerf_ns.results.records import table_record, write_record
+        from fluonerf_ns.utils.records import table_record, write_record
 
         rows = [[cell.strip() for cell in line.strip().strip("|").split(" | ")] for line in format_table(result).splitlines()[2:]]
         rows = [[what, float(wall), float(cpu), unit, note] for what, wall, cpu, unit, note in rows]

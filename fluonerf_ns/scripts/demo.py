@@ -28,6 +28,7 @@ import numpy as np
 import tyro
 from rich.console import Console
 
+from fluonerf_ns.rigs import DEFAULT_RIG, RigName
 from fluonerf_ns.synth.scenes import SceneName
 
 CONSOLE = Console()
@@ -114,8 +115,8 @@ class Demo:
     """Everything goes here."""
     scene: SceneName = "pumpkin"
     """Built-in synthetic scene."""
-    rig: Literal["display", "lightstage"] = "display"
-    """Capture rig: colour display (C, M, Y) or 12-LED light stage."""
+    rig: RigName = DEFAULT_RIG
+    """Capture rig (``fluonerf_ns.rigs``): colour display (C, M, Y) or 12-LED light stage."""
     resolution: int = 64
     """Image size in pixels."""
     num_train_views: int = 60
@@ -231,8 +232,8 @@ class Demo:
         """``record.json``: the demo's result in the committed-records format (docs/records/demo.json)."""
         import shlex
 
-        from fluonerf_ns.results.provenance import machine_description, source_commit
-        from fluonerf_ns.results.records import write_record
+        from fluonerf_ns.utils.provenance import machine_description, source_commit
+        from fluonerf_ns.utils.records import write_record
 
         overall = summary["all"]
         lights = len([name for name in summary if name != "all"])
