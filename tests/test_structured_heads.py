@@ -38,7 +38,7 @@ def test_responses_are_the_integrals_of_reflectance_specular_and_dyes():
     sensitivities = camera_sensitivities()
     responses = PrimaryResponses.from_spectra(PRIMARIES, sensitivities, SCALE)
     heads = StructuredRadianceHeads(responses, geo_dim=5, direction_dim=4, num_layers=2, layer_width=8,
-                                    options=StructuredHeadOptions(basis_size=6, num_dyes=2))
+                                    options=StructuredHeadOptions(reflectance_basis_size=6, num_dyes=2))
     _zeroed(heads.diffuse)  # every output 0: reflectance sigmoid(0) = 0.5, dye amounts softplus(0) = ln 2
     _zeroed(heads.specular, bias=-30.0)  # no specular (softplus(-30) ≈ 1e-13)
     with torch.no_grad():
@@ -232,7 +232,7 @@ def test_the_residual_starts_at_zero_and_explains_what_the_structure_cannot():
     torch.manual_seed(0)
     plain = StructuredRadianceHeads(responses, geo_dim=5, direction_dim=4, options=StructuredHeadOptions(num_dyes=0))
     torch.manual_seed(0)
-    with_residual = StructuredRadianceHeads(responses, geo_dim=5, direction_dim=4, options=StructuredHeadOptions(num_dyes=0, residual=True))
+    with_residual = StructuredRadianceHeads(responses, geo_dim=5, direction_dim=4, options=StructuredHeadOptions(num_dyes=0, structured_residual=True))
     geo, directions = torch.randn(3, 2, 5), torch.randn(3, 2, 4)
     out = with_residual(geo, directions)
     torch.testing.assert_close(out["radiance"], plain(geo, directions)["radiance"])  # the same model at the start
@@ -326,7 +326,7 @@ def test_the_heads_start_matte_with_the_specular_term_at_its_start_fraction_of_w
     white = torch.tensor(responses.camera_light.sum(-1), dtype=torch.float64)  # [C, 3], largest value 1
     torch.testing.assert_close(outputs[0.02], (0.5 + 0.02) * white, rtol=1e-6, atol=1e-7)
     torch.testing.assert_close(outputs[0.5] - outputs[0.02], 0.48 * white, rtol=1e-6, atol=1e-7)
-    with pytest.raises(ValueError, match="positive fraction of a white reflector, got 0.0"):
+    with pytest.raises(FluoNeRFOptionError, match=r"specular-start must be positive \(softplus never reaches 0\), got 0.0"):
         StructuredHeadOptions(specular_start=0.0)
 
 
@@ -367,8 +367,8 @@ def test_the_model_config_s_structured_options_reach_the_heads_of_both_backbones
     root = write_tiny_dataset(tmp_path / "scene")
     options = dict(reflectance_basis_size=4, reflectance_basis="gaussian", num_dyes=3, dye_absorption_start_nm=400.0,
                    dye_absorption_spacing_nm=50.0, specular_start=0.3, dye_amount_start=0.2, structured_residual=True)
-    expected = StructuredHeadOptions(basis_size=4, basis_kind="gaussian", num_dyes=3, dye_absorption_start_nm=400.0,
-                                     dye_absorption_spacing_nm=50.0, specular_start=0.3, dye_amount_start=0.2, residual=True)
+    expected = StructuredHeadOptions(reflectance_basis_size=4, reflectance_basis="gaussian", num_dyes=3, dye_absorption_start_nm=400.0,
+                                     dye_absorption_spacing_nm=50.0, specular_start=0.3, dye_amount_start=0.2, structured_residual=True)
     nerfacto = make_pipeline(root, head_type="structured", **options).model
     vanilla = make_pipeline(root, fluonerf_vanilla_config, head_type="structured", num_coarse_samples=8, num_importance_samples=8,
                             **options).model
@@ -382,7 +382,7 @@ def test_the_model_config_s_structured_options_reach_the_heads_of_both_backbones
 def test_a_negative_number_of_dyes_is_refused_before_training(tmp_path):
     with pytest.raises(FluoNeRFOptionError, match=r"num-dyes cannot be negative \(0 is the reflectance-only model\), got -1"):
         make_pipeline(write_tiny_dataset(tmp_path / "scene"), head_type="structured", num_dyes=-1)
-    with pytest.raises(ValueError, match="the number of dyes cannot be negative, got -2"):
+    with pytest.raises(FluoNeRFOptionError, match=r"num-dyes cannot be negative \(0 is the reflectance-only model\), got -2"):
         StructuredHeadOptions(num_dyes=-2)
 
 
@@ -395,7 +395,7 @@ def test_the_dye_amounts_start_where_asked_and_a_start_that_is_not_positive_is_r
         amounts = heads(torch.randn(2, 3, 5), torch.randn(2, 3, 4))[FLUORESCENCE_AMOUNTS].double().detach()
         torch.testing.assert_close(amounts, torch.full((2, 3, 3), start, dtype=torch.float64), rtol=1e-6, atol=1e-7)
     assert StructuredRadianceHeads(responses, geo_dim=5, direction_dim=4).amount_offset == 0.0
-    with pytest.raises(ValueError, match="the dye amounts start at a positive value, got 0.0"):
+    with pytest.raises(FluoNeRFOptionError, match=r"dye-amount-start must be positive \(softplus never reaches 0\), got 0.0"):
         StructuredHeadOptions(dye_amount_start=0.0)
     with pytest.raises(FluoNeRFOptionError, match=r"dye-amount-start must be positive \(softplus never reaches 0\), got -1.0"):
         make_pipeline(write_tiny_dataset(tmp_path / "scene"), head_type="structured", dye_amount_start=-1.0)

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import contextlib
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Dict, Iterator, NamedTuple, Optional, Tuple
 
 import numpy as np
@@ -38,6 +38,7 @@ from torch import Tensor, nn
 
 from nerfstudio.field_components.mlp import MLP
 
+from fluonerf_ns.lights.errors import FluoNeRFOptionError
 from fluonerf_ns.spectra.grid import WAVELENGTH_STEP_NM, WAVELENGTHS_NM
 
 #: field outputs of the structured head beside the radiance
@@ -93,13 +94,13 @@ def smooth_basis(num_functions: int, kind: str = "polynomial", low_nm: float = 3
 
 @dataclass(frozen=True)
 class StructuredHeadOptions:
-    """What shapes the structured heads: one value, passed from the model's config
-    (``RadianceHeadsMixin.structured_head_options``) through either field to the heads, so that the
-    fields need not name each option."""
+    """What shapes the structured heads, under the model config's own names (``RadianceHeadsConfig``):
+    one value, built from the config by ``of`` and passed through either field to the heads, and the one
+    place these options are checked (a ``FluoNeRFOptionError`` naming the command-line option)."""
 
-    basis_size: int = 3
+    reflectance_basis_size: int = 3
     """B, smooth basis functions of the reflectance (``smooth_basis``)."""
-    basis_kind: str = "polynomial"
+    reflectance_basis: str = "polynomial"
     """'polynomial' or 'gaussian' (``smooth_basis``)."""
     num_dyes: int = NUM_DYES
     """J, scene-wide fluorescent dyes (0: reflectance only, the wavelength-preserving model)."""
@@ -111,16 +112,22 @@ class StructuredHeadOptions:
     """The specular term at MLP output 0, as a fraction of a white reflector's response (> 0)."""
     dye_amount_start: float = DYE_AMOUNT_START
     """Each dye's amount at MLP output 0 (> 0): how strongly every point fluoresces at the start."""
-    residual: bool = False
+    structured_residual: bool = False
     """Add the per-primary residual term."""
 
+    @classmethod
+    def of(cls, config: object) -> "StructuredHeadOptions":
+        """The options of a model config that has every one of these fields."""
+        return cls(**{f.name: getattr(config, f.name) for f in fields(cls)})
+
     def __post_init__(self) -> None:
-        if not self.specular_start > 0:
-            raise ValueError(f"the specular term starts at a positive fraction of a white reflector, got {self.specular_start}")
-        if not self.dye_amount_start > 0:
-            raise ValueError(f"the dye amounts start at a positive value, got {self.dye_amount_start}")
         if self.num_dyes < 0:
-            raise ValueError(f"the number of dyes cannot be negative, got {self.num_dyes}")
+            raise FluoNeRFOptionError(f"--pipeline.model.num-dyes cannot be negative (0 is the reflectance-only model), got {self.num_dyes}")
+        for option in ("dye_amount_start", "specular_start"):
+            if not getattr(self, option) > 0:
+                raise FluoNeRFOptionError(
+                    f"--pipeline.model.{option.replace('_', '-')} must be positive (softplus never reaches 0), got {getattr(self, option)}"
+                )
 
 
 @dataclass(frozen=True)
@@ -205,7 +212,7 @@ class StructuredRadianceHeads(nn.Module):
         # softplus(output + offset) = specular_start at output 0 (offset exactly 0 at the default ln 2)
         self.specular_offset = float(np.log(np.expm1(options.specular_start)))
         self.amount_offset = float(np.log(np.expm1(options.dye_amount_start)))  # the same for the dye amounts
-        basis = torch.tensor(smooth_basis(options.basis_size, options.basis_kind), dtype=torch.float32)
+        basis = torch.tensor(smooth_basis(options.reflectance_basis_size, options.reflectance_basis), dtype=torch.float32)
         self.register_buffer("basis", basis, persistent=False)  # [B, N]
         camera_light = torch.tensor(responses.camera_light, dtype=torch.float32)
         self.register_buffer("camera_light", camera_light, persistent=False)  # [C, 3, N]
@@ -215,7 +222,7 @@ class StructuredRadianceHeads(nn.Module):
         self.responses = responses
         # 1 here; the model puts it on the data's scale at the first training step (RadianceHeadsMixin.gain_on_data_scale)
         self.log_gain = nn.Parameter(torch.zeros(3))
-        outputs = options.basis_size + num_dyes
+        outputs = options.reflectance_basis_size + num_dyes
         self.diffuse = MLP(in_dim=geo_dim, num_layers=num_layers, layer_width=layer_width, out_dim=outputs,
                            activation=nn.ReLU(), out_activation=None, implementation=implementation)
         self.specular = MLP(in_dim=geo_dim + direction_dim, num_layers=num_layers, layer_width=layer_width, out_dim=1,
@@ -230,7 +237,7 @@ class StructuredRadianceHeads(nn.Module):
             self.absorption_logits = nn.Parameter(torch.tensor(np.log(np.expm1(np.maximum(ex, 1e-3))), dtype=torch.float32))
             self.emission_logits = nn.Parameter(torch.tensor(np.log(np.expm1(np.maximum(em, 1e-3))), dtype=torch.float32))
         self.residual = None
-        if options.residual:
+        if options.structured_residual:
             self.residual = MLP(in_dim=geo_dim + direction_dim, num_layers=num_layers, layer_width=layer_width,
                                 out_dim=self.num_primaries * 3, activation=nn.ReLU(), out_activation=None, implementation=implementation)
             last = getattr(self.residual, "layers", [None])[-1]

@@ -117,16 +117,10 @@ class RadianceHeadsMixin(LightingMixin):
         )
 
     def head_choice(self) -> HeadChoice:
-        """The heads both fields are built with (``fields/head_types.py``); structured-head options that cannot
-        work are refused here, before any training, with the option's CLI name."""
+        """The heads both fields are built with (``fields/head_types.py``); options that cannot work are refused
+        here, before any training, with the option's CLI name (the heads' own in ``StructuredHeadOptions``)."""
         config = self.config
         if config.head_type == "structured":
-            if config.num_dyes < 0:
-                raise FluoNeRFOptionError(f"--pipeline.model.num-dyes cannot be negative (0 is the reflectance-only model), got {config.num_dyes}")
-            why_positive = {"dye_amount_start": "softplus never reaches 0", "specular_start": "softplus never reaches 0"}
-            for option, why in why_positive.items():
-                if not getattr(config, option) > 0:
-                    raise FluoNeRFOptionError(f"--pipeline.model.{option.replace('_', '-')} must be positive ({why}), got {getattr(config, option)}")
             if config.geometry_warmup_iterations < 0:
                 raise FluoNeRFOptionError(f"--pipeline.model.geometry-warmup-iterations cannot be negative (0 is off), got {config.geometry_warmup_iterations}")
             if config.fluorescence_sparsity == "log" and not config.fluorescence_sparsity_scale > 0:
@@ -147,16 +141,7 @@ class RadianceHeadsMixin(LightingMixin):
         config = self.config
         if config.head_type != "structured":
             return StructuredHeadOptions()
-        return StructuredHeadOptions(
-            basis_size=config.reflectance_basis_size,
-            basis_kind=config.reflectance_basis,
-            num_dyes=config.num_dyes,
-            dye_absorption_start_nm=config.dye_absorption_start_nm,
-            dye_absorption_spacing_nm=config.dye_absorption_spacing_nm,
-            specular_start=config.specular_start,
-            dye_amount_start=config.dye_amount_start,
-            residual=config.structured_residual,
-        )
+        return StructuredHeadOptions.of(config)
 
     def geometry_warmup_callbacks(self) -> List[TrainingCallback]:
         """A callback that keeps the training step, for the geometry warm-up to end at (none without a warm-up)."""
