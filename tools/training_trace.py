@@ -61,6 +61,8 @@ class TrainingTrace:
     """Run the bench's final evaluation (held-out views under the test lights)."""
     threads: int = 1
     """torch threads."""
+    checkpoints: Tuple[Path, ...] = ()
+    """Only probe these trained runs (their config.yml, e.g. a bench's runs) once and print the figures."""
     plot: Optional[Path] = None
     """Only draw the traces of the records in --output-dir (of --scene; all scenes with --scene all) into this PNG."""
 
@@ -69,6 +71,9 @@ class TrainingTrace:
             plot_traces(sorted(self.output_dir.glob("*__seed*.json")), self.plot, None if self.scene == "all" else self.scene)
             return
         torch.set_num_threads(self.threads)
+        if self.checkpoints:
+            probe_checkpoints(self.checkpoints, self.data_root)
+            return
         record = trace_run(self)
         path = self.output_dir / f"{self.scene}__{self.label or self.method}__seed{self.seed}.json"
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -133,6 +138,24 @@ def probe(pipeline, data_dir: Path, views: List[str]) -> Dict:
     return point
 
 
+def probe_checkpoints(configs: Tuple[Path, ...], data_root: Path) -> None:
+    """The probe's figures of each trained run (``config.yml``) on its scene's held-out views."""
+    import contextlib
+    import io
+
+    from nerfstudio.utils.eval_utils import eval_setup
+
+    for config_path in configs:
+        with contextlib.redirect_stdout(io.StringIO()):
+            config, pipeline, _, _ = eval_setup(config_path, test_mode="test")
+        data = Path(config.pipeline.datamanager.data)
+        data_dir = data.parent if data.suffix == ".json" else data
+        point = probe(pipeline, data_dir, _views(data_dir))
+        active = pipeline.model.active_dye_count() if hasattr(pipeline.model, "active_dye_count") else None
+        print(f"{config_path}: acc {point['accumulation']:.3f} depth err {point['depth_error']:.3f} "
+              f"PSNR {point['primary_psnr']:.2f}" + (f" dyes {np.round(point.get('dye_amounts', []), 4).tolist()} active {active}" if active is not None else ""))
+
+
 def trace_run(options: TrainingTrace) -> Dict:
     from fluonerf_ns.bench import evaluation
     from fluonerf_ns.bench.presets import TRANSFORMS, get_preset
@@ -170,8 +193,11 @@ def trace_run(options: TrainingTrace) -> Dict:
         if run.done or (options.stop_at is not None and run.step >= options.stop_at):
             break
         run.train(options.every)
+    import subprocess
+
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     record: Dict = {
-        "scene": options.scene, "method": options.method, "label": label, "seed": options.seed,
+        "commit": commit, "scene": options.scene, "method": options.method, "label": label, "seed": options.seed,
         "model_options": [list(o) for o in model_options], "iterations": iterations,
         "rays_per_batch": preset.rays_per_batch, "train_wall_s": run.train_wall_s, "train_cpu_s": run.train_cpu_s,
         "trace": trace,
@@ -206,7 +232,8 @@ def plot_traces(paths: List[Path], output: Path, scene: Optional[str]) -> None:
     if not records:
         raise SystemExit(f"no trace records{f' of {scene}' if scene else ''} among {len(paths)} files")
     figure, axes = plt.subplots(2, 3, figsize=(15, 7.5))
-    for record in records:
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for index, record in enumerate(records):
         final = record.get("summary", {}).get("all", {}).get("psnr")
         name = f"{record['scene']} {record['label']} @{record['seed']}" + (f" ({final:.2f} dB)" if final else "")
         steps = [p["step"] for p in record["trace"]]
@@ -214,7 +241,7 @@ def plot_traces(paths: List[Path], output: Path, scene: Optional[str]) -> None:
             values = [value(p) for p in record["trace"]]
             if any(v is None for v in values):
                 continue
-            axis.plot(steps, values, label=name)
+            axis.plot(steps, values, label=name, color=colours[index % len(colours)])
             axis.set_title(title)
             axis.set_yscale(scale)
             axis.set_xlabel("iteration")
