@@ -77,7 +77,7 @@ class TrainingTrace:
         record = trace_run(self)
         path = self.output_dir / f"{self.scene}__{self.label or self.method}__seed{self.seed}.json"
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(record, indent=1))
+        path.write_text(json.dumps(record, separators=(",", ":")) + "\n")
         final = record.get("summary", {}).get("all", {})
         print(f"{path}: final PSNR {final.get('psnr', float('nan')):.2f} dB, train {record['train_cpu_s']:.0f} CPU-s")
 
