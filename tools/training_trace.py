@@ -134,6 +134,8 @@ def probe(pipeline, data_dir: Path, views: List[str]) -> Dict:
         point["gain"] = torch.exp(heads[-1].log_gain).tolist()
     if dyes:
         point["dye_amounts"] = np.mean(dyes, axis=0).tolist()
+    if hasattr(model, "active_dye_count"):
+        point["active_dyes"] = model.active_dye_count()
     model.train(was_training)
     return point
 
@@ -151,9 +153,8 @@ def probe_checkpoints(configs: Tuple[Path, ...], data_root: Path) -> None:
         data = Path(config.pipeline.datamanager.data)
         data_dir = data.parent if data.suffix == ".json" else data
         point = probe(pipeline, data_dir, _views(data_dir))
-        active = pipeline.model.active_dye_count() if hasattr(pipeline.model, "active_dye_count") else None
         print(f"{config_path}: acc {point['accumulation']:.3f} depth err {point['depth_error']:.3f} "
-              f"PSNR {point['primary_psnr']:.2f}" + (f" dyes {np.round(point.get('dye_amounts', []), 4).tolist()} active {active}" if active is not None else ""))
+              f"PSNR {point['primary_psnr']:.2f}" + (f" dyes {np.round(point.get('dye_amounts', []), 4).tolist()} active {point['active_dyes']}" if "active_dyes" in point else ""))
 
 
 def trace_run(options: TrainingTrace) -> Dict:
