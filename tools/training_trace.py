@@ -89,7 +89,7 @@ def _views(data_dir: Path) -> List[str]:
 def _view_camera(pipeline, view: str):
     """The eval camera of ``view`` (its first frame: the primaries need no light)."""
     dataset = pipeline.datamanager.eval_dataset
-    names = [Path(f).stem for f in dataset._dataparser_outputs.image_filenames]
+    names = [Path(f).stem for f in dataset.image_filenames]
     index = next(i for i, n in enumerate(names) if n.startswith(view + "_"))
     return dataset.cameras[index : index + 1].to(pipeline.device)
 
@@ -100,7 +100,9 @@ def probe(pipeline, data_dir: Path, views: List[str]) -> Dict:
     from fluonerf_ns.fields.structured_heads import StructuredRadianceHeads
     from fluonerf_ns.lights.compose import unpack_primary_stack
     from fluonerf_ns.lights.names import DYE_AMOUNTS, PRIMARY_STACK
-    from fluonerf_ns.spectra.srgb import linear_to_srgb
+    from torchmetrics.functional.image import peak_signal_noise_ratio
+
+    from fluonerf_ns.models.lighting import quantise_8bit
 
     model = pipeline.model
     was_training = model.training
@@ -118,9 +120,9 @@ def probe(pipeline, data_dir: Path, views: List[str]) -> Dict:
         depth = outputs["depth"].cpu().numpy()[..., 0] / scale
         depth_error.append(float(np.median(np.abs(depth - gt_depth) / gt_depth)))
         brightness.append((primaries.mean((1, 2, 3)) / np.maximum(truth.mean((1, 2, 3)), 1e-12)).tolist())
-        pred8 = np.round(np.clip(linear_to_srgb(np.clip(primaries, 0, 1)), 0, 1) * 255)
-        gt8 = np.round(np.clip(linear_to_srgb(np.clip(truth, 0, 1)), 0, 1) * 255)
-        psnr.append(float(10 * np.log10(255.0**2 / max(np.mean((pred8 - gt8) ** 2), 1e-12))))
+        # the metrics' 8-bit sRGB of camera RGB (LightingMixin.image_metrics), over all primaries at once
+        pred8, gt8 = (quantise_8bit(model.encode_camera(torch.as_tensor(x, dtype=torch.float32))) for x in (primaries, truth))
+        psnr.append(float(peak_signal_noise_ratio(pred8, gt8, data_range=1.0)))
         if DYE_AMOUNTS in outputs:
             dyes.append(outputs[DYE_AMOUNTS].reshape(-1, outputs[DYE_AMOUNTS].shape[-1]).mean(0).tolist())
     point: Dict = {

@@ -57,6 +57,11 @@ def _run_pairs(results: Dict, other: str, fluorescent: bool) -> Iterator[Tuple[s
                 yield scene, backbone, heads, ours, theirs
 
 
+def _pair_row(scene: str, backbone: str, heads: str, ours: Dict, theirs: Dict) -> Dict:
+    """The columns every finding's row of a ``_run_pairs`` pair starts with."""
+    return {"scene": scene, "backbone": backbone, "heads": heads, "ours": ours["name"], "margin_db": margin_db(ours, theirs)}
+
+
 def _value(summary: Dict, light: str, key: str = "psnr") -> float:
     return float(summary.get(light, {}).get(key, float("nan")))
 
@@ -139,11 +144,7 @@ def finding_1(results: Dict) -> Dict:
         reflective = find_run(results, scene, "fluonerf", backbone, "primaries", "reflective") if heads == "structured" else None
         rows.append(
             {
-                "scene": scene,
-                "backbone": backbone,
-                "heads": heads,
-                "ours": ours["name"],
-                "margin_db": margin_db(ours, wnerf),
+                **_pair_row(scene, backbone, heads, ours, wnerf),
                 "gap_fluorescent_vs_reflective_db": (
                     _value(final(ours), "all", "psnr_fluorescent") - _value(final(reflective), "all", "psnr_fluorescent")
                     if reflective else float("nan")
@@ -189,11 +190,7 @@ def finding_2(results: Dict) -> Dict:
         excess_edges = b.get("sse_edges_per_pixel", float("nan")) - a.get("sse_edges_per_pixel", float("nan"))
         rows.append(
             {
-                "scene": scene,
-                "backbone": backbone,
-                "heads": heads,
-                "ours": ours["name"],
-                "margin_db": margin_db(ours, rgb),
+                **_pair_row(scene, backbone, heads, ours, rgb),
                 "gap_all_db": a["psnr"] - b["psnr"],
                 "gap_edges_db": a.get("psnr_edges", float("nan")) - b.get("psnr_edges", float("nan")),
                 "gap_nonedges_db": a.get("psnr_nonedges", float("nan")) - b.get("psnr_nonedges", float("nan")),
@@ -304,11 +301,7 @@ def finding_4(results: Dict) -> Dict:
         gaps = _gaps(final(ours), final(wnerf))
         rows.append(
             {
-                "scene": scene,
-                "backbone": backbone,
-                "heads": heads,
-                "ours": ours["name"],
-                "margin_db": margin_db(ours, wnerf),
+                **_pair_row(scene, backbone, heads, ours, wnerf),
                 "gap_all_db": gaps["all"],
                 "gap_delta_e": _value(final(wnerf), "all", "delta_e2000") - _value(final(ours), "all", "delta_e2000"),
                 "per_light_db": gaps,
